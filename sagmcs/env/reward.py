@@ -1,0 +1,69 @@
+"""Coverage and the heuristic reward (DESIGN §1.6), batched over (E, U)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sagmcs.config import RewardConfig
+
+
+def coverage(uav_xy: np.ndarray, active: np.ndarray, poi_xy: np.ndarray,
+             radius: float) -> np.ndarray:
+    """(E, U, K) bool: PoI k within R_cov of UAV u, empty for UAVs with a drained battery."""
+    dx = uav_xy[:, :, None, 0] - poi_xy[:, None, :, 0]
+    dy = uav_xy[:, :, None, 1] - poi_xy[:, None, :, 1]
+    dx *= dx
+    dy *= dy
+    dx += dy
+    return (dx <= radius * radius) & active[:, :, None]
+
+
+def nearest_station(uav_xy: np.ndarray, station_xy: np.ndarray) -> np.ndarray:
+    """(E, U) distance to the nearest charging station."""
+    dx = uav_xy[:, :, None, 0] - station_xy[:, None, :, 0]
+    dy = uav_xy[:, :, None, 1] - station_xy[:, None, :, 1]
+    return np.sqrt((dx * dx + dy * dy).min(-1))
+
+
+@dataclass(frozen=True)
+class RewardTerms:
+    """Every term per UAV, (E, U) each, so tests and diagnostics can read them."""
+
+    r_self: np.ndarray
+    r_swarm: np.ndarray
+    r_charge: np.ndarray
+    r_energy: np.ndarray
+    total: np.ndarray
+
+
+def reward(cfg: RewardConfig, cov: np.ndarray, poi_data: np.ndarray, links: np.ndarray,
+           station_dist: np.ndarray, map_size: int, charging: np.ndarray, energy: np.ndarray,
+           battery_after: np.ndarray, active: np.ndarray, collision: np.ndarray) -> RewardTerms:
+    """The reward of eq. 18–22 with DESIGN's fixes.
+
+    cov (E, U, K) from :func:`coverage`; links (E, U, U) adjacency; energy e (E, U) of this step;
+    battery_after ε = φ after this step's consumption; active = φ > 0 when the step began."""
+    data = poi_data[:, :, None]                                          # (E, K, 1)
+    cov_f = cov.astype(np.float64)
+    covered_by = cov.sum(1, dtype=np.int32)                              # (E, K)
+    alone = cov_f * (covered_by == 1)[:, None, :]
+    r_self = np.where(cov.any(-1), cfg.eta_self * np.matmul(alone, data)[..., 0],
+                      cfg.no_cover_penalty)
+
+    U = links.shape[1]
+    others = links & ~np.eye(U, dtype=bool)
+    n_nb = others.sum(-1)
+    nb_cov = np.matmul(others.astype(np.float64), cov_f) > 0            # (E, U, K)
+    swarm_data = np.matmul(nb_cov.astype(np.float64), data)[..., 0]
+    r_swarm = np.where(n_nb > 0, cfg.eta_swarm * swarm_data / np.maximum(n_nb, 1), 0.0)
+
+    r_charge = -station_dist / (np.sqrt(2.0) * map_size) + cfg.charge_bonus * charging
+    r_energy = 1.0 / energy
+    penalty = cfg.collision_penalty * collision
+    eps = battery_after
+    live = ((r_self + r_swarm) * eps + r_charge * (1.0 - eps)) * r_energy - penalty
+    drained = r_charge - cfg.drained_penalty - penalty
+    return RewardTerms(r_self=r_self, r_swarm=r_swarm, r_charge=r_charge, r_energy=r_energy,
+                       total=np.where(active, live, drained))
