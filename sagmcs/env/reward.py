@@ -4,20 +4,36 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from sagmcs.config import RewardConfig
 
 
+@numba.njit(cache=True, nogil=True)
+def _coverage_kernel(uav_xy, active, poi_xy, r2, out):
+    E, U, K = out.shape
+    for e in range(E):
+        for u in range(U):
+            if not active[e, u]:
+                out[e, u, :] = False
+                continue
+            x, y = uav_xy[e, u, 0], uav_xy[e, u, 1]
+            for k in range(K):
+                dx = x - poi_xy[e, k, 0]
+                dy = y - poi_xy[e, k, 1]
+                out[e, u, k] = dx * dx + dy * dy <= r2
+
+
 def coverage(uav_xy: np.ndarray, active: np.ndarray, poi_xy: np.ndarray,
              radius: float) -> np.ndarray:
-    """(E, U, K) bool: PoI k within R_cov of UAV u, empty for UAVs with a drained battery."""
-    dx = uav_xy[:, :, None, 0] - poi_xy[:, None, :, 0]
-    dy = uav_xy[:, :, None, 1] - poi_xy[:, None, :, 1]
-    dx *= dx
-    dy *= dy
-    dx += dy
-    return (dx <= radius * radius) & active[:, :, None]
+    """(E, U, K) bool: PoI k within R_cov of UAV u (distance <= R_cov), empty for UAVs with a
+    drained battery."""
+    E, U = active.shape
+    out = np.empty((E, U, poi_xy.shape[1]), dtype=bool)
+    _coverage_kernel(np.ascontiguousarray(uav_xy, dtype=np.float64), np.ascontiguousarray(active),
+                     np.ascontiguousarray(poi_xy, dtype=np.float64), float(radius) ** 2, out)
+    return out
 
 
 def nearest_station(uav_xy: np.ndarray, station_xy: np.ndarray) -> np.ndarray:
@@ -45,18 +61,17 @@ def reward(cfg: RewardConfig, cov: np.ndarray, poi_data: np.ndarray, links: np.n
 
     cov (E, U, K) from :func:`coverage`; links (E, U, U) adjacency; energy e (E, U) of this step;
     battery_after ε = φ after this step's consumption; active = φ > 0 when the step began."""
-    data = poi_data[:, :, None]                                          # (E, K, 1)
-    cov_f = cov.astype(np.float64)
-    covered_by = cov.sum(1, dtype=np.int32)                              # (E, K)
-    alone = cov_f * (covered_by == 1)[:, None, :]
-    r_self = np.where(cov.any(-1), cfg.eta_self * np.matmul(alone, data)[..., 0],
-                      cfg.no_cover_penalty)
+    cov_f = cov.astype(np.float64)                                       # 0/1
+    covered_by = cov_f.sum(1)                                            # (E, K) UAVs per PoI
+    per_poi = np.stack([poi_data * (covered_by == 1), np.ones_like(poi_data)], -1)
+    sums = np.matmul(cov_f, per_poi)              # (E, U, 2): data covered alone, PoIs covered
+    r_self = np.where(sums[..., 1] > 0, cfg.eta_self * sums[..., 0], cfg.no_cover_penalty)
 
     U = links.shape[1]
     others = links & ~np.eye(U, dtype=bool)
     n_nb = others.sum(-1)
-    nb_cov = np.matmul(others.astype(np.float64), cov_f) > 0            # (E, U, K)
-    swarm_data = np.matmul(nb_cov.astype(np.float64), data)[..., 0]
+    nb_cov = np.matmul(others.astype(np.float32), cov_f.astype(np.float32)) > 0   # (E, U, K)
+    swarm_data = np.matmul(nb_cov.astype(np.float64), poi_data[:, :, None])[..., 0]
     r_swarm = np.where(n_nb > 0, cfg.eta_swarm * swarm_data / np.maximum(n_nb, 1), 0.0)
 
     r_charge = -station_dist / (np.sqrt(2.0) * map_size) + cfg.charge_bonus * charging

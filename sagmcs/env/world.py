@@ -82,33 +82,66 @@ def _cluster_centres(cfg: EnvConfig, rng: np.random.Generator) -> np.ndarray:
 
 
 def _obstacles(cfg: EnvConfig, rng: np.random.Generator, protected: np.ndarray) -> np.ndarray:
-    """Discs and rectangles rasterised by cell centre; none may cover a protected cell."""
+    """Discs and rectangles rasterised by cell centre; none may cover a protected cell.
+
+    A cell (i, j) is obstacle when its centre (i + ½, j + ½) lies in a shape. Shapes covering a
+    protected cell are redrawn (up to 100 rounds, then dropped)."""
     L, s = cfg.map_size, cfg.scale
+    centres = protected + 0.5                                              # (P, 2)
     grid = np.zeros((L, L), dtype=bool)
-    shapes = ["disc"] * cfg.num_disc_obstacles + ["rect"] * cfg.num_rect_obstacles
-    for shape in shapes:
-        for _ in range(100):
-            if shape == "disc":
-                r = rng.uniform(*cfg.disc_radius_range) * s
-                cx, cy = rng.uniform(0, L, 2)
-                x0, x1 = int(max(np.floor(cx - r), 0)), int(min(np.ceil(cx + r), L))
-                y0, y1 = int(max(np.floor(cy - r), 0)), int(min(np.ceil(cy + r), L))
-                xs = np.arange(x0, x1)[:, None] + 0.5
-                ys = np.arange(y0, y1)[None, :] + 0.5
-                mask = (xs - cx) ** 2 + (ys - cy) ** 2 <= r * r
-            else:
-                w, h = rng.uniform(*cfg.rect_side_range, 2) * s
-                ax, ay = rng.uniform(0, L, 2)
-                x0, x1 = int(max(np.ceil(ax - 0.5), 0)), int(min(np.floor(ax + w - 0.5) + 1, L))
-                y0, y1 = int(max(np.ceil(ay - 0.5), 0)), int(min(np.floor(ay + h - 0.5) + 1, L))
-                mask = np.ones((max(x1 - x0, 0), max(y1 - y0, 0)), dtype=bool)
-            px, py = protected[:, 0], protected[:, 1]
-            inside = (px >= x0) & (px < x1) & (py >= y0) & (py < y1)
-            if inside.any() and mask[px[inside] - x0, py[inside] - y0].any():
-                continue
-            grid[x0:x1, y0:y1] |= mask
-            break
+
+    def draw_discs(n):
+        return np.column_stack([rng.uniform(0, L, (n, 2)), rng.uniform(*cfg.disc_radius_range, n) * s])
+
+    def draw_rects(n):
+        return np.column_stack([rng.uniform(0, L, (n, 2)), rng.uniform(*cfg.rect_side_range, (n, 2)) * s])
+
+    def disc_hits(d):
+        return (((centres[None] - d[:, None, :2]) ** 2).sum(-1) <= d[:, 2, None] ** 2).any(-1)
+
+    def rect_hits(r):
+        rel = centres[None] - r[:, None, :2]
+        return ((rel >= 0) & (rel <= r[:, None, 2:4])).all(-1).any(-1)
+
+    discs = _redraw(draw_discs, disc_hits, cfg.num_disc_obstacles)
+    rects = _redraw(draw_rects, rect_hits, cfg.num_rect_obstacles)
+
+    if len(discs):
+        reach = int(np.ceil(cfg.disc_radius_range[1] * s)) + 1
+        off = np.arange(-reach, reach + 1)
+        cx = np.floor(discs[:, 0, None, None]).astype(np.int64) + off[None, :, None]
+        cy = np.floor(discs[:, 1, None, None]).astype(np.int64) + off[None, None, :]
+        inside = ((cx + 0.5 - discs[:, 0, None, None]) ** 2 + (cy + 0.5 - discs[:, 1, None, None]) ** 2
+                  <= discs[:, 2, None, None] ** 2)
+        _paint(grid, cx, cy, inside)
+    if len(rects):
+        reach = int(np.ceil(cfg.rect_side_range[1] * s)) + 1
+        off = np.arange(reach + 1)
+        x0 = np.ceil(rects[:, 0] - 0.5).astype(np.int64)
+        y0 = np.ceil(rects[:, 1] - 0.5).astype(np.int64)
+        cx = x0[:, None, None] + off[None, :, None]
+        cy = y0[:, None, None] + off[None, None, :]
+        inside = ((cx + 0.5 <= (rects[:, 0] + rects[:, 2])[:, None, None])
+                  & (cy + 0.5 <= (rects[:, 1] + rects[:, 3])[:, None, None]))
+        _paint(grid, cx, cy, inside)
     return grid
+
+
+def _redraw(draw, hits, n: int) -> np.ndarray:
+    shapes = draw(n)
+    for _ in range(100):
+        bad = hits(shapes) if len(shapes) else np.zeros(0, bool)
+        if not bad.any():
+            return shapes
+        shapes[bad] = draw(int(bad.sum()))
+    return shapes[~hits(shapes)]
+
+
+def _paint(grid: np.ndarray, cx: np.ndarray, cy: np.ndarray, inside: np.ndarray) -> None:
+    L = grid.shape[0]
+    cx, cy = np.broadcast_arrays(cx, cy)
+    keep = inside & (cx >= 0) & (cx < L) & (cy >= 0) & (cy < L)
+    grid[cx[keep], cy[keep]] = True
 
 
 def _pois(cfg: EnvConfig, rng: np.random.Generator, centres: np.ndarray,
@@ -131,14 +164,22 @@ def _pois(cfg: EnvConfig, rng: np.random.Generator, centres: np.ndarray,
 
 
 def _start_positions(cfg: EnvConfig, rng: np.random.Generator, grid: np.ndarray) -> np.ndarray:
-    L = cfg.map_size
+    """U distinct free cells, uniform inside [0.1L, 0.9L]², each UAV uniform within its cell."""
+    L, U = cfg.map_size, cfg.num_uavs
     lo, hi = int(np.ceil(0.1 * L)), int(np.floor(0.9 * L))
-    sub = grid[lo:hi, lo:hi]
-    free = np.argwhere(~sub) + lo
-    if len(free) < cfg.num_uavs:
-        raise ValueError(f"env.num_uavs: {cfg.num_uavs} UAVs but only {len(free)} free start cells")
-    cells = free[rng.choice(len(free), cfg.num_uavs, replace=False)]
-    return cells + rng.uniform(0.0, 1.0, (cfg.num_uavs, 2))
+    for _ in range(20):  # rejection sampling keeps the draw uniform over free cells
+        cand = rng.integers(lo, hi, (4 * U + 8, 2))
+        cand = cand[~grid[cand[:, 0], cand[:, 1]]]
+        _, first = np.unique(cand[:, 0] * L + cand[:, 1], return_index=True)
+        if len(first) >= U:
+            cells = cand[np.sort(first)[:U]]
+            break
+    else:
+        free = np.argwhere(~grid[lo:hi, lo:hi]) + lo
+        if len(free) < U:
+            raise ValueError(f"env.num_uavs: {U} UAVs but only {len(free)} free start cells")
+        cells = free[rng.choice(len(free), U, replace=False)]
+    return cells + rng.uniform(0.0, 1.0, (U, 2))
 
 
 def _local_rasters(cfg: EnvConfig, poi_xy, poi_data, grid) -> np.ndarray:
@@ -160,8 +201,9 @@ def _satellite_rasters(cfg: EnvConfig, poi_xy, poi_data, grid) -> np.ndarray:
     env_idx = np.repeat(np.arange(E), poi_xy.shape[1])
     np.add.at(sat[:, 0], (env_idx, blocks[..., 0].ravel(), blocks[..., 1].ravel()),
               poi_data.ravel().astype(np.float32))
-    starts = np.searchsorted(cell_to_block(np.arange(L), L, Ls), np.arange(Ls))
-    sums = np.add.reduceat(np.add.reduceat(grid.astype(np.float64), starts, axis=1), starts, axis=2)
-    sizes = np.diff(np.append(starts, L))
+    member = (cell_to_block(np.arange(L), L, Ls)[None, :] == np.arange(Ls)[:, None])
+    member = member.astype(np.float32)                       # (Ls, L): cell i lies in block b
+    sums = member @ grid.astype(np.float32) @ member.T       # obstacle cells per block
+    sizes = member.sum(1)
     sat[:, 1] = sums / (sizes[:, None] * sizes[None, :])
     return sat

@@ -1,0 +1,5 @@
+import sys
+
+from sagmcs.cli import main
+
+sys.exit(main())

@@ -1,0 +1,45 @@
+"""The few interfaces the rest of the project is written against.
+
+The canonical acting loop, used by rollouts, evaluation and (later) the rollout actors:
+
+    env = make_env(cfg, num_envs=E, seed=seed)         # a VectorEnv
+    policy = make_policy("greedy", env)                # a Policy
+    obs, info = env.reset()
+    policy.reset()
+    for t in range(cfg.env.episode_length):
+        actions = policy.act(obs, info)                # (E, U) ints in 0..16
+        obs, reward, terminated, truncated, info = env.step(actions)
+    metrics = info["final_metrics"]                    # (E,) arrays: reward, cfe, coverage, ...
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Any, Protocol
+
+import numpy as np
+
+Obs = dict[str, np.ndarray]
+Info = dict[str, Any]
+
+
+class VectorEnv(Protocol):
+    """E batched multi-agent envs stepped together; all truncate together, no autoreset."""
+
+    num_envs: int
+    num_agents: int
+
+    def reset(self, seed: int | None = None) -> tuple[Obs, Info]: ...
+
+    def step(self, actions: np.ndarray) -> tuple[Obs, np.ndarray, np.ndarray, np.ndarray, Info]: ...
+
+
+class Policy(abc.ABC):
+    """Maps a batched observation to (E, U) actions. Stateful policies clear memory in reset()."""
+
+    def reset(self) -> None:
+        """Called after every env.reset(): start of a new batch of episodes."""
+
+    @abc.abstractmethod
+    def act(self, obs: Obs, info: Info) -> np.ndarray:
+        """(E, U) int actions for the current observations."""
