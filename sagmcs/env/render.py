@@ -12,8 +12,11 @@
 A frame shows one env of the batch: obstacle cells (grey), PoIs coloured by their data d(k)
 (solid when covered this step, hollow and faded otherwise), charging stations (stars with a faint
 R_charge disc), UAVs (triangles with their R_cov disc and a battery bar, green → red), the
-communication links of this step (thin lines, only when the step's ``info`` is given) and a title with
-t and the running metrics.
+communication links of this step (thin lines, only when the step's ``info`` is given) and a title
+with t and the running metrics.
+
+The static part of a frame (axes, key, colour bar, obstacles) is drawn once per world and reused
+(matplotlib blitting), so frames of one episode cost ~20 ms each at the paper preset.
 
 Only the object-oriented matplotlib API is used (``Figure`` + ``FigureCanvasAgg``); pyplot and the
 global backend are never touched, so rendering is safe inside servers, tests and worker processes.
@@ -22,7 +25,7 @@ global backend are never touched, so rendering is safe inside servers, tests and
 from __future__ import annotations
 
 import os
-import tempfile
+import secrets
 import threading
 import weakref
 from pathlib import Path
@@ -48,10 +51,10 @@ _BATTERY_COLORS = ("#e03131", "#f08c00", "#fab005", "#37b24d")  # empty → full
 def render_frame(env, info: dict | None = None, index: int = 0, size_px: int = 640) -> np.ndarray:
     """An (H, W, 3) uint8 RGB picture of env ``index`` of a (reset) :class:`SagMcsEnv`.
 
-    ``info`` is the dict returned by the ``reset``/``step`` that produced the current state: with it
-    the frame shows that step's coverage mask, communication links, collisions and charging; without
-    it coverage is recomputed from the positions (within R_cov of a UAV with charge) and no links are
-    drawn. The frame is ``size_px`` × ``size_px`` pixels."""
+    ``info`` is the dict returned by the ``reset``/``step`` that produced the current state: with
+    it the frame shows that step's coverage mask, communication links, collisions and charging;
+    without it coverage is recomputed from the positions (within R_cov of a UAV with charge) and no
+    links are drawn. The frame is ``size_px`` × ``size_px`` pixels."""
     size_px = int(size_px)
     if size_px < 64:
         raise ValueError(f"size_px: expected an integer >= 64, got {size_px}")
@@ -71,6 +74,7 @@ def save_gif(frames: Sequence[np.ndarray] | Iterable[np.ndarray], path: str | os
              fps: float = 8) -> Path:
     """Write frames as an animated GIF that loops forever, atomically.
 
+    GIF stores frame delays in 1/100 s, so 1000/fps ms is rounded to 10 ms steps on disk.
     Each frame gets its own adaptive 256-colour palette. Pillow merges consecutive frames that are
     pixel-identical into one longer frame, so the file can hold fewer frames than were given when
     some repeat (frames of successive steps always differ: the title shows t)."""
@@ -87,8 +91,7 @@ def save_gif(frames: Sequence[np.ndarray] | Iterable[np.ndarray], path: str | os
         if a.shape != shape:
             raise ValueError(f"frames[{i}]: expected shape {shape} like frames[0], got {a.shape}")
     images = [Image.fromarray(a).quantize(256, method=Image.Quantize.MEDIANCUT,
-                                                      dither=Image.Dither.NONE)
-              for a in arrays]
+                                          dither=Image.Dither.NONE) for a in arrays]
     duration = max(int(round(1000.0 / fps)), 10)
 
     def write(f):
@@ -110,6 +113,8 @@ class EpisodeRecorder:
         if int(size_px) < 64:
             raise ValueError(f"size_px: expected an integer >= 64, got {size_px}")
         _check_index(env, index)
+        if not np.isfinite(float(fps)) or fps <= 0:
+            raise ValueError(f"fps: expected a positive number, got {fps!r}")
         self.env = env
         self.index = int(index)
         self.every = int(every)
@@ -123,8 +128,8 @@ class EpisodeRecorder:
         t = self.env.state.t
         if t % self.every != 0 and t < self.env.cfg.episode_length:
             return False
-        self.frames.append(self._canvas.render(self.env.world, _snapshot(self.env, info, self.index),
-                                               self.size_px))
+        snap = _snapshot(self.env, info, self.index)
+        self.frames.append(self._canvas.render(self.env.world, snap, self.size_px))
         return True
 
     def clear(self) -> None:
@@ -158,18 +163,24 @@ def _check_frame(frame, name: str) -> np.ndarray:
 
 
 def _atomic_write(path, write) -> Path:
-    """Run ``write(file)`` on a temp file next to ``path`` and rename it into place."""
+    """Run ``write(file)`` on a temp file next to ``path`` and rename it into place, so readers
+    never see a half-written file; the temp file is removed if anything fails."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    for _ in range(100):
+        tmp = path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
+        try:   # O_EXCL: never clobber; mode 0666 minus the umask, like an ordinary open()
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+            break
+        except FileExistsError:
+            continue
+    else:
+        raise FileExistsError(f"could not create a temporary file next to {path}")
     try:
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
             os.fsync(f.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)   # mkstemp makes 0600 files; give the usual mode
         os.replace(tmp, path)
     except BaseException:
         try:

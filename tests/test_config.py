@@ -1,0 +1,90 @@
+"""Config tree: presets, files, overrides and validation at the boundary."""
+
+import json
+
+import pytest
+
+from sagmcs.config import PRESETS, ConfigError, config_hash, load_config, preset
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_presets_are_complete_and_valid(name):
+    cfg = preset(name)
+    assert cfg.preset == name
+    assert cfg.env.r_cov <= cfg.env.r_obs
+    assert cfg.env.window == 2 * cfg.env.r_obs + 1
+
+
+def test_paper_preset_matches_design():
+    env = preset("paper").env
+    assert (env.num_uavs, env.num_pois, env.num_stations) == (20, 120, 3)
+    assert (env.num_disc_obstacles, env.num_rect_obstacles) == (20, 30)
+    assert (env.map_size, env.r_cov, env.r_obs, env.r_comm, env.r_charge) == (200, 10, 13, 18, 5)
+    assert (env.satellite_size, env.satellite_period, env.episode_length) == (40, 5, 100)
+    assert env.comm_dropout == 0.5 and env.window == 27 and env.self_dim == 11
+    ln = preset("paper").learning
+    assert (ln.lr, ln.batch_size, ln.gamma, ln.target_update_interval) == (1e-4, 256, 0.99, 20)
+
+
+@pytest.mark.parametrize("scale,r_obs,L", [(0.5, 7, 100), (1.0, 13, 200), (1.5, 20, 300), (2.0, 26, 400)])
+def test_scale_factor_table2(scale, r_obs, L):
+    env = load_config("paper", [f"env.scale={scale}"]).env
+    assert env.r_obs == r_obs and env.map_size == L
+    assert env.r_cov == pytest.approx(10 * scale) and env.meters_per_cell == pytest.approx(2.5 / scale)
+
+
+def test_overrides_and_nested_fields():
+    cfg = load_config("tiny", ["env.num_uavs=5", "env.energy.e0=0.25", "model.soft=false",
+                               "env.poi_data_range=[2, 4]"])
+    assert cfg.env.num_uavs == 5 and cfg.env.energy.e0 == 0.25 and cfg.model.soft is False
+    assert cfg.env.poi_data_range == (2.0, 4.0)
+    assert preset("tiny").env.num_uavs != 5  # presets are not mutated
+
+
+def test_yaml_and_json_files(tmp_path):
+    y = tmp_path / "c.yaml"
+    y.write_text("preset: small\nenv:\n  num_pois: 30\n  comm_dropout: 0.1\n")
+    cfg = load_config(y)
+    assert cfg.preset == "small" and cfg.env.num_pois == 30 and cfg.env.comm_dropout == 0.1
+    j = tmp_path / "c.json"
+    j.write_text(json.dumps({**cfg.to_dict(), "config_hash": config_hash(cfg)}))
+    again = load_config(j)
+    assert again == cfg and config_hash(again) == config_hash(cfg)
+
+
+@pytest.mark.parametrize("override,field", [
+    ("env.comm_dropout=1.5", "env.comm_dropout"),
+    ("env.comm_dropout=-0.1", "env.comm_dropout"),
+    ("env.num_uavs=0", "env.num_uavs"),
+    ("env.num_pois=-3", "env.num_pois"),
+    ("env.coverage_radius=14", "env.coverage_radius"),
+    ("env.num_uavs=30000", "env.num_uavs"),
+    ("env.disc_radius_range=[5, 2]", "env.disc_radius_range"),
+    ("env.episode_length=2.5", "env.episode_length"),
+    ("env.scale=abc", "env.scale"),
+    ("env.bogus=1", "env.bogus"),
+    ("bogus.x=1", "bogus"),
+    ("learning.gamma=2", "learning.gamma"),
+    ("model.kind=transformer", "model.kind"),
+    ("replay.min_size=100000", "replay.min_size"),
+    ("services.grpc_port=70000", "services.grpc_port"),
+])
+def test_invalid_values_name_the_field(override, field):
+    with pytest.raises(ConfigError) as err:
+        load_config("paper", [override])
+    message = str(err.value)
+    assert message.startswith(field) and "\n" not in message
+
+
+def test_unknown_key_in_file_is_rejected(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("env:\n  num_uav: 3\n")
+    with pytest.raises(ConfigError, match="env.num_uav: unknown key"):
+        load_config(bad)
+
+
+def test_missing_file_and_unknown_preset():
+    with pytest.raises(ConfigError, match="neither a preset"):
+        load_config("no-such-file.yaml")
+    with pytest.raises(ConfigError, match="unknown preset"):
+        preset("huge")
