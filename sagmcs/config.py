@@ -294,9 +294,12 @@ def _preset_overrides() -> dict[str, dict[str, dict[str, Any]]]:
             "eval": dict(episodes=8, interval_updates=200),
         },
         "tiny": {
+            # A zoomed-out world: radii at scale 1 are enlarged so that at s = 0.3 a UAV
+            # still covers, sees and links over useful distances.
             "env": dict(num_uavs=4, num_pois=24, scale=0.3, num_disc_obstacles=3,
                         num_rect_obstacles=4, satellite_size=12, episode_length=40,
-                        battery_capacity=20.0),
+                        coverage_radius=20.0, observation_radius=20.0, comm_radius=40.0,
+                        charge_radius=10.0, battery_capacity=20.0),
             "model": dict(hidden=32, heads=2, head_dim=16),
             "learning": dict(batch_size=32, episodes=200, lr=1e-3, alpha_lr=1e-3),
             "replay": dict(capacity=4_000, min_size=200),
@@ -358,10 +361,16 @@ def _from_file(path: Path) -> Config:
         raise ConfigError(f"config: cannot parse {path}: {str(exc).splitlines()[0]}") from None
     if not isinstance(data, Mapping):
         raise ConfigError(f"config: {path} must hold a mapping at the top level")
+    return config_from_dict(data)
+
+
+def config_from_dict(data: Mapping[str, Any]) -> Config:
+    """A Config from a (possibly partial) mapping such as ``Config.to_dict()`` or a parsed file:
+    the named preset (default paper) with the mapping's fields merged over it."""
     data = dict(data)
     data.pop("config_hash", None)
-    cfg = preset(str(data.pop("preset", "paper")))
-    return _merge(cfg, data, prefix="")
+    name = str(data.pop("preset", "paper"))
+    return replace(_merge(preset(name), data, prefix=""), preset=name)
 
 
 def _merge(obj: Any, data: Mapping[str, Any], prefix: str) -> Any:
@@ -472,8 +481,8 @@ def validate(cfg: Config) -> None:
     _check(env.r_obs >= 1, "env.observation_radius",
            f"scaled radius rounds to {env.r_obs}; need >= 1")
     _check(env.r_cov <= env.r_obs, "env.coverage_radius",
-           f"R_cov ({env.r_cov:g}) must not exceed R_obs ({env.r_obs}); allowed range (0, "
-           f"{env.observation_radius:g}]")
+           f"R_cov ({env.r_cov:g} cells) must not exceed R_obs ({env.r_obs} cells); allowed "
+           f"range at scale {env.scale:g}: (0, {env.r_obs / env.scale:g}]")
     _check(env.satellite_size <= env.map_size, "env.satellite_size",
            f"must be <= the map size {env.map_size}, got {env.satellite_size}")
     start_cells = int(0.8 * env.map_size) ** 2
@@ -536,4 +545,4 @@ def config_hash(cfg: Config) -> str:
 
 __all__ = ["Config", "ConfigError", "EnvConfig", "RewardConfig", "EnergyConfig", "ModelConfig",
            "LearningConfig", "ReplayConfig", "ServicesConfig", "EvalConfig", "PRESETS", "preset",
-           "load_config", "validate", "config_hash"]
+           "load_config", "config_from_dict", "validate", "config_hash"]

@@ -43,3 +43,31 @@ class Policy(abc.ABC):
     @abc.abstractmethod
     def act(self, obs: Obs, info: Info) -> np.ndarray:
         """(E, U) int actions for the current observations."""
+
+
+class Learner(abc.ABC):
+    """Turns sampled batches into parameter updates. The canonical learning loop:
+
+        learner = make_learner(cfg)
+        while training:
+            stats = learner.update(replay.sample(batch_size))
+            if learner.updates % publish_every == 0:
+                actors.load_weights(learner.policy_weights(), version=learner.updates)
+    """
+
+    updates: int
+
+    @abc.abstractmethod
+    def update(self, batch: dict[str, Any]) -> dict[str, float]:
+        """One gradient step; returns scalar statistics (loss, alpha, entropy, …)."""
+
+    @abc.abstractmethod
+    def policy_weights(self) -> dict[str, Any]:
+        """A copy of the acting network's weights."""
+
+    @abc.abstractmethod
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume: networks, target, optimisers, temperature, counters."""
+
+    @abc.abstractmethod
+    def load_state_dict(self, state: dict[str, Any]) -> None: ...

@@ -25,6 +25,18 @@ def config(preset: str = "tiny", **overrides):
     return load_config(preset, items)
 
 
+#: The paper's scale-1 radii. Hand-built scenes pin them so that they do not depend on how a
+#: preset tunes its radii: on the tiny preset (s = 0.3, L = 60) they give R_cov = 3, R_obs = 4
+#: (window 9), R_comm = 5.4 and R_charge = 1.5 cells.
+PAPER_RADII = dict(coverage_radius=10.0, observation_radius=13.0, comm_radius=18.0,
+                   charge_radius=5.0)
+
+
+def scene_config(preset: str = "tiny", **overrides):
+    """``config(preset)`` with the paper's radii (PAPER_RADII) unless overridden."""
+    return config(preset, **{**PAPER_RADII, **overrides})
+
+
 def build_world(env_cfg, poi_xy, poi_data, station_xy, grid) -> World:
     """A World from hand-made arrays. Each argument may be given for one env (no leading E axis)
     or for E envs; the rasters come from the same helpers the generator uses."""
@@ -72,6 +84,58 @@ def empty_grid(env_cfg) -> np.ndarray:
     L = env_cfg.map_size
     return np.zeros((L, L), dtype=bool)
 
+# ------------------------------------------------------------------ brute-force reference rasters
+
+def ref_local(L, R, poi_xy, poi_data, grid, uav_xy):
+    """(U, 3, S, S) for one env, by loops."""
+    S = 2 * R + 1
+    U = len(uav_xy)
+    poi_cell = {}
+    for (x, y), d in zip(poi_xy, poi_data):
+        key = (int(np.floor(x)), int(np.floor(y)))
+        poi_cell[key] = poi_cell.get(key, 0.0) + float(d)
+    uav_cells = [(int(np.floor(x)), int(np.floor(y))) for x, y in uav_xy]
+    out = np.zeros((U, 3, S, S))
+    for u in range(U):
+        cx, cy = uav_cells[u]
+        for a in range(S):
+            for b in range(S):
+                if (a - R) ** 2 + (b - R) ** 2 > R * R:
+                    continue
+                i, j = cx - R + a, cy - R + b
+                if not (0 <= i < L and 0 <= j < L):
+                    out[u, 1, a, b] = 1.0
+                    continue
+                out[u, 0, a, b] = poi_cell.get((i, j), 0.0)
+                out[u, 1, a, b] = 1.0 if grid[i][j] else 0.0
+                for w in range(U):
+                    if w != u and uav_cells[w] == (i, j):
+                        out[u, 2, a, b] = 1.0
+    return out
+
+
+def ref_satellite(L, Ls, poi_xy, poi_data, grid, sat_cell):
+    """(3, Ls, Ls) for one env, by loops over cells."""
+    out = np.zeros((3, Ls, Ls))
+    cells = np.zeros((Ls, Ls))
+    obst = np.zeros((Ls, Ls))
+    for i in range(L):
+        for j in range(L):
+            p, q = i * Ls // L, j * Ls // L
+            cells[p, q] += 1
+            obst[p, q] += 1 if grid[i][j] else 0
+    for (x, y), d in zip(poi_xy, poi_data):
+        i, j = int(np.floor(x)), int(np.floor(y))
+        out[0, i * Ls // L, j * Ls // L] += d
+    out[1] = obst / cells
+    for p, q in sat_cell:
+        out[2, p, q] += 1
+    return out
+
+
+def ref_block(L, Ls, xy):
+    return [(int(np.floor(x)) * Ls // L, int(np.floor(y)) * Ls // L) for x, y in xy]
+
 
 @pytest.fixture(scope="session")
 def helpers():
@@ -82,8 +146,12 @@ def helpers():
 
     h = H()
     h.config = config
+    h.scene_config = scene_config
     h.build_world = build_world
     h.make_state = make_state
     h.forced_env = forced_env
     h.empty_grid = empty_grid
+    h.ref_local = ref_local
+    h.ref_satellite = ref_satellite
+    h.ref_block = ref_block
     return h

@@ -50,16 +50,17 @@ def move(cfg: EnvConfig, grid: np.ndarray, xy: np.ndarray, v: np.ndarray,
 
 
 def rotor_power(cfg: EnergyConfig, speed: np.ndarray) -> np.ndarray:
-    """P_T(v) of eq. 5 with v in m/s; below v_h the UAV pays for hovering."""
+    """P_T(v) of eq. 5 with v in m/s. Hovering is flight at v_h: speeds below v_h pay P_T(v_h)."""
     v = np.maximum(speed, cfg.hover_speed)
     rho = cfg.air_density
-    return (0.5 * cfg.drag_coefficient * cfg.front_area * rho * speed ** 3
-            + cfg.weight ** 2 / (rho * cfg.width ** 2 * v))
+    return 0.5 * cfg.drag_coefficient * cfg.front_area * rho * v ** 3 + cfg.weight ** 2 / (
+        rho * cfg.width ** 2 * v)
 
 
 def step_energy(cfg: EnergyConfig, speed: np.ndarray) -> np.ndarray:
-    """e(v) = e0 + η_e·P_T(v) with η_e chosen so that hovering costs e0 + hover_extra."""
-    eta = cfg.hover_extra / rotor_power(cfg, np.asarray(0.0))
+    """e(v) = e0 + η_e·P_T(v) with η_e = hover_extra / P_T(v_h), so hovering costs
+    e0 + hover_extra (1.0 by default)."""
+    eta = cfg.hover_extra / rotor_power(cfg, np.asarray(cfg.hover_speed))
     return cfg.e0 + eta * rotor_power(cfg, speed)
 
 

@@ -92,7 +92,7 @@ def test_energy_is_scale_free(preset, scale):
 
 def _tiny_scene(helpers, battery, uav_xy, uav_v=None, obstacles=(), pois=None):
     """tiny preset (L = 60, R_charge = 1.5, R_cov = 3, E_cap = 20, U = 4, C = 3), no dropout."""
-    cfg = helpers.config("tiny", comm_dropout=0.0)
+    cfg = helpers.scene_config("tiny", comm_dropout=0.0)
     env_cfg = cfg.env
     stations = np.array([[30.0, 30.0], [50.0, 50.0], [10.0, 50.0]])
     if pois is None:

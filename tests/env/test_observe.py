@@ -1,5 +1,5 @@
-"""Observation channels (DESIGN §1.5) against a brute-force reference rasteriser written here with
-plain Python loops over cells.
+"""Observation channels (DESIGN §1.5) against the brute-force reference rasteriser of
+tests/conftest.py (plain Python loops over cells).
 
 Implementation choices checked here:
 - the cell of a position is floor(x), floor(y) (clipped to the map);
@@ -20,59 +20,6 @@ import pytest
 
 from sagmcs.env.observe import (global_view, local_view, observe, satellite_cells, satellite_map,
                                 self_view)
-
-
-# --------------------------------------------------------------------------- reference
-
-def ref_local(L, R, poi_xy, poi_data, grid, uav_xy):
-    """(U, 3, S, S) for one env, by loops."""
-    S = 2 * R + 1
-    U = len(uav_xy)
-    poi_cell = {}
-    for (x, y), d in zip(poi_xy, poi_data):
-        key = (int(np.floor(x)), int(np.floor(y)))
-        poi_cell[key] = poi_cell.get(key, 0.0) + float(d)
-    uav_cells = [(int(np.floor(x)), int(np.floor(y))) for x, y in uav_xy]
-    out = np.zeros((U, 3, S, S))
-    for u in range(U):
-        cx, cy = uav_cells[u]
-        for a in range(S):
-            for b in range(S):
-                if (a - R) ** 2 + (b - R) ** 2 > R * R:
-                    continue
-                i, j = cx - R + a, cy - R + b
-                if not (0 <= i < L and 0 <= j < L):
-                    out[u, 1, a, b] = 1.0
-                    continue
-                out[u, 0, a, b] = poi_cell.get((i, j), 0.0)
-                out[u, 1, a, b] = 1.0 if grid[i][j] else 0.0
-                for w in range(U):
-                    if w != u and uav_cells[w] == (i, j):
-                        out[u, 2, a, b] = 1.0
-    return out
-
-
-def ref_satellite(L, Ls, poi_xy, poi_data, grid, sat_cell):
-    """(3, Ls, Ls) for one env, by loops over cells."""
-    out = np.zeros((3, Ls, Ls))
-    cells = np.zeros((Ls, Ls))
-    obst = np.zeros((Ls, Ls))
-    for i in range(L):
-        for j in range(L):
-            p, q = i * Ls // L, j * Ls // L
-            cells[p, q] += 1
-            obst[p, q] += 1 if grid[i][j] else 0
-    for (x, y), d in zip(poi_xy, poi_data):
-        i, j = int(np.floor(x)), int(np.floor(y))
-        out[0, i * Ls // L, j * Ls // L] += d
-    out[1] = obst / cells
-    for p, q in sat_cell:
-        out[2, p, q] += 1
-    return out
-
-
-def ref_block(L, Ls, xy):
-    return [(int(np.floor(x)) * Ls // L, int(np.floor(y)) * Ls // L) for x, y in xy]
 
 
 # --------------------------------------------------------------------------- scenes
@@ -105,10 +52,11 @@ def _random_scene(helpers, preset, seed, E=2, density=0.25, **overrides):
     return cfg, world, uav_xy, rng
 
 
-@pytest.mark.parametrize("preset,overrides", [("tiny", {}), ("small", {}),
-                                              ("paper", {"num_uavs": 6}),
-                                              ("tiny", {"observation_radius": 30.0}),
-                                              ("tiny", {"observation_radius": 10.0})])
+@pytest.mark.parametrize("preset,overrides", [
+    ("tiny", {}), ("small", {}), ("paper", {"num_uavs": 6}),
+    ("tiny", {"observation_radius": 30.0}),
+    ("tiny", {"observation_radius": 10.0, "coverage_radius": 10.0}),
+])
 @pytest.mark.parametrize("seed", [0, 1])
 def test_local_view_matches_reference(helpers, preset, overrides, seed):
     cfg, world, uav_xy, _ = _random_scene(helpers, preset, seed, **overrides)
@@ -118,14 +66,14 @@ def test_local_view_matches_reference(helpers, preset, overrides, seed):
     assert out.shape == (uav_xy.shape[0], env_cfg.num_uavs, 3, S, S)
     assert out.dtype == np.float32
     for e in range(uav_xy.shape[0]):
-        ref = ref_local(env_cfg.map_size, R, world.poi_xy[e], world.poi_data[e],
+        ref = helpers.ref_local(env_cfg.map_size, R, world.poi_xy[e], world.poi_data[e],
                         world.obstacle_grid[e], uav_xy[e])
         np.testing.assert_allclose(out[e], ref, rtol=1e-5, atol=1e-5)
 
 
 def test_local_view_hand_scene(helpers):
     """One obstacle cell, one PoI, UAV in the map corner: check the exact window entries."""
-    cfg = helpers.config("tiny")                    # L = 60, R_obs = 4, S = 9
+    cfg = helpers.scene_config("tiny")              # L = 60, R_obs = 4, S = 9
     env_cfg = cfg.env
     grid = helpers.empty_grid(env_cfg)
     grid[2, 1] = True
@@ -169,11 +117,11 @@ def test_satellite_map_matches_reference(helpers, preset, overrides):
     L, Ls = env_cfg.map_size, env_cfg.satellite_size
     sat_cell = satellite_cells(env_cfg, uav_xy)
     for e in range(uav_xy.shape[0]):
-        assert [tuple(c) for c in sat_cell[e]] == ref_block(L, Ls, uav_xy[e])
+        assert [tuple(c) for c in sat_cell[e]] == helpers.ref_block(L, Ls, uav_xy[e])
     out = satellite_map(env_cfg, world, sat_cell)
     assert out.shape == (uav_xy.shape[0], 3, Ls, Ls) and out.dtype == np.float32
     for e in range(uav_xy.shape[0]):
-        ref = ref_satellite(L, Ls, world.poi_xy[e], world.poi_data[e], world.obstacle_grid[e],
+        ref = helpers.ref_satellite(L, Ls, world.poi_xy[e], world.poi_data[e], world.obstacle_grid[e],
                             sat_cell[e])
         np.testing.assert_allclose(out[e], ref, rtol=1e-5, atol=1e-5)
 

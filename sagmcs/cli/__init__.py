@@ -1,0 +1,66 @@
+"""The ``sagmcs`` command line. Bad input exits with status 2 and one line naming the problem."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from sagmcs.cli import env_commands, train_commands
+from sagmcs.cli.common import UsageError, add_config_args, int_list, positive_int
+from sagmcs.config import ConfigError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="sagmcs", description="SAG-MCS simulator and ms-SDRGN training")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    env = sub.add_parser("env", help="run the environment").add_subparsers(dest="env_command",
+                                                                           required=True)
+    p = env.add_parser("rollout", help="roll out a reference policy and print the metrics")
+    add_config_args(p)
+    p.add_argument("--policy", choices=["random", "greedy"], default="greedy")
+    p.add_argument("--episodes", type=positive_int, default=8)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--dropout", type=float, help="communication dropout probability in [0, 1]")
+    p.add_argument("--render", metavar="OUT.gif", help="write env 0 of the first batch as a GIF")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=env_commands.cmd_env_rollout)
+
+    bench = sub.add_parser("bench", help="benchmarks").add_subparsers(dest="bench_command",
+                                                                      required=True)
+    p = bench.add_parser("env", help="env steps/s with all observations, on one core")
+    add_config_args(p)
+    p.add_argument("--num-envs", type=int_list, default=[64], help="E, or a list like 16,64,256")
+    p.add_argument("--episodes", type=positive_int, default=3, help="timed episodes per E")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=env_commands.cmd_bench_env)
+
+    cfg = sub.add_parser("config", help="configs").add_subparsers(dest="config_command",
+                                                                  required=True)
+    p = cfg.add_parser("show", help="print the resolved config as JSON")
+    add_config_args(p)
+    p.set_defaults(func=env_commands.cmd_config_show)
+
+    train_commands.add_parsers(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ConfigError, UsageError) as exc:
+        print(f"sagmcs: error: {exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:
+        # Invalid input detected by the env or policies (shapes, seeds, start cells …).
+        print(f"sagmcs: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("sagmcs: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

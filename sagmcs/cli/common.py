@@ -1,0 +1,60 @@
+"""Helpers shared by the CLI commands: config arguments, argument types, consoles, tables."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from sagmcs.config import PRESETS, Config, load_config
+
+
+class UsageError(Exception):
+    """Bad user input found after argument parsing; reported as one line, exit status 2."""
+
+
+# ------------------------------------------------------------------------------------ helpers
+
+def config_from_args(args) -> Config:
+    return load_config(args.config or args.preset, args.set or [])
+
+
+def add_config_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", default="paper", help=f"one of {', '.join(PRESETS)} (default paper)")
+    p.add_argument("--config", help="YAML or JSON config file (overrides --preset)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a config field, e.g. --set env.num_uavs=10 (repeatable)")
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
+    return value
+
+
+def int_list(text: str) -> list[int]:
+    return [positive_int(part) for part in text.split(",") if part.strip()]
+
+
+def console(stderr: bool = False):
+    from rich.console import Console
+    stream = sys.stderr if stderr else sys.stdout
+    return Console(stderr=stderr, width=None if stream.isatty() else 120)
+
+
+def metrics_table(title: str, rows: list[tuple[str, dict]]):
+    from rich.table import Table
+    from sagmcs.env.metrics import METRIC_NAMES
+    table = Table(title=title)
+    table.add_column("")
+    for name in METRIC_NAMES:
+        table.add_column(name, justify="right")
+    for label, summary in rows:
+        table.add_row(label, *(f"{summary[k]['mean']:.3f} ± {summary[k]['std']:.3f}"
+                               for k in METRIC_NAMES))
+    return table
+
+

@@ -1,0 +1,168 @@
+"""``sagmcs train``, ``sagmcs evaluate``, ``sagmcs render`` and the learning benchmarks."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from sagmcs.cli.common import UsageError, config_from_args, console, metrics_table
+from sagmcs.config import Config, load_config
+
+
+def _reference_rows(cfg: Config, episodes: int, seed: int, dropout=None):
+    from sagmcs.env.metrics import summarize
+    from sagmcs.policies import make_policy
+    from sagmcs.rollout import evaluate_policy
+    return [(name, summarize(evaluate_policy(cfg, lambda env, n=name: make_policy(n, env, seed=seed),
+                                             episodes, seed=seed, dropout=dropout)))
+            for name in ("random", "greedy")]
+
+
+def cmd_train(args) -> int:
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from sagmcs.train.serial import train_serial, with_episodes
+    if not args.serial:
+        raise UsageError("train: the distributed Ray trainer is not in this release yet; "
+                         "run `sagmcs train --serial …`")
+    cfg = with_episodes(config_from_args(args), args.episodes)
+    run_dir = Path(args.run_dir or f"runs/{cfg.preset}-{time.strftime('%Y%m%d-%H%M%S')}")
+    columns = (TextColumn("[bold]train[/]"), BarColumn(), TextColumn("{task.completed}/{task.total} ep"),
+               TextColumn("{task.fields[status]}"), TimeElapsedColumn())
+    with Progress(*columns, console=console(stderr=True), disable=args.json) as progress:
+        task = progress.add_task("train", total=cfg.learning.episodes, status="starting")
+
+        def on_progress(row):
+            cfe = "–" if row["eval_cfe"] is None else f"{row['eval_cfe']:.3f}"
+            progress.update(task, completed=min(row["episode"], cfg.learning.episodes), status=(
+                f"{row['env_steps_per_s']:,.0f} env steps/s  {row['updates_per_s']:.1f} upd/s  "
+                f"eval CFE {cfe}  α {row.get('alpha', float('nan')):.4f}"))
+
+        result = train_serial(cfg, run_dir, resume=args.resume, on_progress=on_progress)
+    summary = {"run_dir": str(run_dir), "counters": vars(result.counters),
+               "interrupted": result.interrupted, "final": result.final}
+    if args.json:
+        print(json.dumps(summary))
+    elif result.final is not None:
+        rows = [("ms-SDRGN" if cfg.model.kind == "ms_sdrgn" else cfg.model.kind, result.final)]
+        rows += _reference_rows(cfg, cfg.eval.episodes, cfg.eval.seed)
+        c = result.counters
+        console().print(metrics_table(
+            f"final evaluation, {cfg.eval.episodes} episodes (seed {cfg.eval.seed}); "
+            f"{c.episodes} episodes, {c.updates} updates", rows))
+        console().print(f"run directory: {run_dir}")
+    else:
+        console().print(f"interrupted: final checkpoint written to {run_dir}/checkpoints/latest.pt")
+    return 130 if result.interrupted else 0
+
+
+def _checkpoint_config(args) -> tuple[Config, dict | None]:
+    """The config to evaluate with and the checkpoint payload (None for reference policies)."""
+    from sagmcs.train.checkpoint import load_checkpoint
+    if args.checkpoint is None:
+        if args.policy is None:
+            raise UsageError("evaluate: give --checkpoint PATH or --policy random|greedy")
+        return load_config(args.preset or "paper", args.set or []), None
+    stored, _ = load_checkpoint(args.checkpoint)
+    cfg = stored if args.preset is None and not args.set else replace(
+        load_config(args.preset or stored, args.set or []), model=stored.model)
+    _, payload = load_checkpoint(args.checkpoint, expect=cfg)
+    return cfg, payload
+
+
+def _dropouts(text: str | None) -> list[float | None]:
+    if text is None:
+        return [None]
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise UsageError(f"--dropout: expected comma-separated numbers, got {text!r}") from None
+    bad = [v for v in values if not 0.0 <= v <= 1.0]
+    if bad or not values:
+        raise UsageError(f"--dropout: every value must be a probability in [0, 1], got {text!r}")
+    return values
+
+
+def cmd_evaluate(args) -> int:
+    from sagmcs.env.metrics import summarize
+    from sagmcs.policies import make_policy
+    from sagmcs.rollout import evaluate_policy
+    from sagmcs.train.serial import evaluate_network
+
+    cfg, payload = _checkpoint_config(args)
+    rows = []
+    for p in _dropouts(args.dropout):
+        if payload is None:
+            results = evaluate_policy(cfg, lambda env: make_policy(args.policy, env, seed=args.seed),
+                                      args.episodes, seed=args.seed, dropout=p)
+        else:
+            learner = payload["learner"]
+            results = evaluate_network(cfg, learner["model"], float(learner.get("alpha", 0.1)),
+                                       args.episodes, seed=args.seed, dropout=p)
+        rows.append((cfg.env.comm_dropout if p is None else p, summarize(results)))
+    label = args.policy if payload is None else str(args.checkpoint)
+    if args.json:
+        print(json.dumps({"policy": label, "preset": cfg.preset, "episodes": args.episodes,
+                          "seed": args.seed, "rows": [{"comm_dropout": p, "metrics": m}
+                                                      for p, m in rows]}))
+        return 0
+    console().print(metrics_table(f"{label} on {cfg.preset}, {args.episodes} episodes, seed {args.seed}",
+                                  [(f"dropout {p:g}", m) for p, m in rows]))
+    return 0
+
+
+def cmd_render(args) -> int:
+    from sagmcs.env.render import EpisodeRecorder
+    from sagmcs.policies import make_policy
+    from sagmcs.rollout import evaluate_policy
+    from sagmcs.train.serial import evaluate_network
+
+    cfg, payload = _checkpoint_config(args)
+    recorders = []
+
+    def record(env):
+        recorders.append(EpisodeRecorder(env))
+        return recorders[-1]
+
+    if payload is None:
+        evaluate_policy(cfg, lambda env: make_policy(args.policy, env, seed=args.seed), 1,
+                        seed=args.seed, recorder_factory=record)
+    else:
+        learner = payload["learner"]
+        evaluate_network(cfg, learner["model"], float(learner.get("alpha", 0.1)), 1,
+                         seed=args.seed, recorder_factory=record)
+    recorders[0].save(args.out)
+    console().print(f"episode rendered to {args.out}")
+    return 0
+
+
+def add_parsers(sub) -> None:
+    from sagmcs.cli.common import add_config_args, positive_int
+
+    p = sub.add_parser("train", help="train ms-SDRGN or a baseline")
+    add_config_args(p)
+    p.add_argument("--serial", action="store_true", help="everything in one process, no Ray")
+    p.add_argument("--episodes", type=positive_int, help="training episodes (learning.episodes)")
+    p.add_argument("--run-dir", help="run directory (default runs/<preset>-<time>)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --run-dir")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_train)
+
+    for name, helptext in (("evaluate", "evaluate a checkpoint or a reference policy"),
+                           ("render", "render one episode of a checkpoint or reference policy")):
+        p = sub.add_parser(name, help=helptext)
+        p.add_argument("--checkpoint", help="checkpoint file or run directory")
+        p.add_argument("--policy", choices=["random", "greedy"])
+        p.add_argument("--preset", help="evaluate on this preset (default: the checkpoint's)")
+        p.add_argument("--set", action="append", metavar="KEY=VALUE")
+        p.add_argument("--seed", type=int, default=12345)
+        if name == "evaluate":
+            p.add_argument("--episodes", type=positive_int, default=32)
+            p.add_argument("--dropout", help="comma-separated dropout values, e.g. 0,0.5,1")
+            p.add_argument("--json", action="store_true")
+            p.set_defaults(func=cmd_evaluate)
+        else:
+            p.add_argument("--out", required=True, help="GIF path")
+            p.set_defaults(func=cmd_render)
