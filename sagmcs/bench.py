@@ -6,6 +6,7 @@ import os
 import platform
 import subprocess
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -63,3 +64,94 @@ def bench_env(cfg: Config, num_envs: int, episodes: int = 3, seed: int = 0) -> d
     steps = episodes * T * num_envs
     return {"num_envs": num_envs, "env_steps_per_s": steps / elapsed,
             "agent_steps_per_s": steps * U / elapsed, "seconds": elapsed, "env_steps": steps}
+
+
+# ----------------------------------------------------------------------------- learning benches
+
+def _time(fn, min_seconds: float = 1.0, min_calls: int = 3) -> float:
+    """Seconds per call of fn after one warm-up call."""
+    fn()
+    calls, start = 0, time.perf_counter()
+    while calls < min_calls or time.perf_counter() - start < min_seconds:
+        fn()
+        calls += 1
+    return (time.perf_counter() - start) / calls
+
+
+def matmul_peak(size: int = 2048) -> dict[str, float]:
+    """Achieved GFLOP/s of a size² matmul in fp32 and bf16 on this machine, now."""
+    import torch
+    out = {}
+    for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
+        a = torch.randn(size, size, dtype=dtype)
+        b = torch.randn(size, size, dtype=dtype)
+        out[name] = 2 * size ** 3 / _time(lambda: a @ b, 0.5) / 1e9
+    return out
+
+
+def _sample_batch_source(cfg: Config, hidden_size: int, episodes: int = 4):
+    """A replay filled with a few random-policy episodes of ``cfg``."""
+    from sagmcs.policies import RandomPolicy
+    from sagmcs.replay import CompactReplay, EpisodeCollector
+    env = SagMcsEnv(cfg.env, cfg.reward, num_envs=episodes, seed=0)
+    policy = RandomPolicy(env, seed=0)
+    obs, info = env.reset()
+    hidden = (lambda: np.zeros((episodes, env.num_agents, hidden_size), np.float32)
+              if hidden_size else None)
+    collector = EpisodeCollector(env, hidden_size)
+    collector.start(info, hidden())
+    for _ in range(cfg.env.episode_length):
+        actions = policy.act(obs, info)
+        obs, reward, _, _, info = env.step(actions)
+        collector.add(actions, reward, info, hidden())
+    replay = CompactReplay(cfg.env, episodes * cfg.env.episode_length, hidden_size, seed=0)
+    for episode in collector.finish():
+        replay.add(episode)
+    return replay
+
+
+def bench_inference(cfg: Config, num_envs: int) -> dict[str, float]:
+    """Agent-forwards/s of the acting network for num_envs·U agents in one pass."""
+    import torch
+
+    from sagmcs.models import build_model, obs_to_torch
+    env = SagMcsEnv(cfg.env, cfg.reward, num_envs=num_envs, seed=0)
+    obs, info = env.reset()
+    model = build_model(cfg.model, cfg.env).eval()
+    inp = obs_to_torch(obs, info["adjacency"])
+    hidden = model.initial_hidden(num_envs, env.num_agents) if getattr(model, "hidden_size", 0) else None
+    agents = num_envs * env.num_agents
+    out = {"num_envs": num_envs, "agents_per_forward": agents, "threads": torch.get_num_threads()}
+    for name, enabled in (("fp32", False), ("bf16", True)):
+        def forward():
+            with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=enabled):
+                model(inp, hidden)
+        out[f"{name}_agent_forwards_per_s"] = agents / _time(forward)
+    return out
+
+
+def bench_learner(cfg: Config, seconds: float = 3.0) -> dict[str, float]:
+    """Updates/s at the preset's batch size and the GFLOP/s they achieve, fp32 and bf16,
+    next to this machine's matmul peak measured in the same run."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from sagmcs.learning.learner import make_learner
+    out: dict[str, float] = {"batch_size": cfg.learning.batch_size, "threads": torch.get_num_threads()}
+    for name in ("fp32", "bf16"):
+        run_cfg = replace(cfg, learning=replace(cfg.learning, precision=name))
+        learner = make_learner(run_cfg)
+        replay = _sample_batch_source(run_cfg, getattr(learner.model, "hidden_size", 0))
+        rng = np.random.default_rng(0)
+        batch = replay.sample(cfg.learning.batch_size, rng)
+        with FlopCounterMode(display=False) as counter:
+            learner.update(batch)
+        flops = counter.get_total_flops()
+        per_update = _time(lambda: learner.update(batch), seconds)
+        out[f"{name}_updates_per_s"] = 1.0 / per_update
+        out[f"{name}_gflops"] = flops / per_update / 1e9
+        out["gflop_per_update"] = flops / 1e9
+        out["sample_ms"] = 1e3 * _time(lambda: replay.sample(cfg.learning.batch_size, rng), 0.5)
+    for name, value in matmul_peak().items():
+        out[f"{name}_matmul_peak_gflops"] = value
+    return out

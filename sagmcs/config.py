@@ -217,6 +217,8 @@ class LearningConfig:
     """Fraction of training over which ε decays."""
     seed: int = 0
     """Training seed."""
+    precision: str = "fp32"
+    """Learner arithmetic: fp32 (the reference) or bf16 (CPU autocast for the networks)."""
 
 
 @dataclass(frozen=True)
@@ -515,6 +517,8 @@ def validate(cfg: Config) -> None:
         _positive(ln, "learning", name)
     for name in ("batch_size", "updates_per_episode", "target_update_interval", "episodes"):
         _positive_int(ln, "learning", name)
+    _check(ln.precision in ("fp32", "bf16"), "learning.precision",
+           f"must be fp32 or bf16, got {ln.precision!r}")
     for name in ("target_entropy_fraction", "epsilon_start", "epsilon_end", "epsilon_decay_fraction"):
         _fraction(ln, "learning", name)
 

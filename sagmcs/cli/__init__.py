@@ -34,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=positive_int, default=3, help="timed episodes per E")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=env_commands.cmd_bench_env)
+    train_commands.add_bench_parsers(bench)
 
     cfg = sub.add_parser("config", help="configs").add_subparsers(dest="config_command",
                                                                   required=True)

@@ -166,3 +166,62 @@ def add_parsers(sub) -> None:
         else:
             p.add_argument("--out", required=True, help="GIF path")
             p.set_defaults(func=cmd_render)
+
+
+def _print_report(title: str, report: dict, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(report))
+        return
+    from rich.table import Table
+    table = Table(title=title)
+    table.add_column("measure")
+    table.add_column("value", justify="right")
+    for key, value in report.items():
+        table.add_row(key, f"{value:,.2f}" if isinstance(value, float) else str(value))
+    console().print(table)
+
+
+def cmd_bench_inference(args) -> int:
+    from sagmcs.bench import bench_inference, machine_info
+    cfg = config_from_args(args)
+    report = {"preset": cfg.preset, "model": cfg.model.kind, **machine_info(),
+              **bench_inference(cfg, args.num_envs)}
+    _print_report(f"inference benchmark, preset {cfg.preset}", report, args.json)
+    return 0
+
+
+def cmd_bench_learner(args) -> int:
+    from sagmcs.bench import bench_learner, machine_info
+    cfg = config_from_args(args)
+    report = {"preset": cfg.preset, "model": cfg.model.kind, **machine_info(),
+              **bench_learner(cfg, seconds=args.seconds)}
+    _print_report(f"learner benchmark, preset {cfg.preset}", report, args.json)
+    return 0
+
+
+def cmd_bench_replay(args) -> int:
+    from sagmcs.bench import machine_info
+    from sagmcs.models import build_model
+    from sagmcs.replay.bench import bench_replay
+    cfg = config_from_args(args)
+    hidden = getattr(build_model(cfg.model, cfg.env), "hidden_size", 0)
+    report = {"preset": cfg.preset, **machine_info(),
+              **bench_replay(cfg.env, hidden, cfg.learning.batch_size)}
+    _print_report(f"replay benchmark, preset {cfg.preset}", report, args.json)
+    return 0
+
+
+def add_bench_parsers(bench) -> None:
+    from sagmcs.cli.common import add_config_args, positive_int
+    for name, func, helptext in (
+            ("inference", cmd_bench_inference, "agent-forwards/s, fp32 and bf16"),
+            ("learner", cmd_bench_learner, "updates/s and GFLOP/s against the matmul peak"),
+            ("replay", cmd_bench_replay, "bytes per stored step, inserts/s, batch latency")):
+        p = bench.add_parser(name, help=helptext)
+        add_config_args(p)
+        if name == "inference":
+            p.add_argument("--num-envs", type=positive_int, default=64)
+        if name == "learner":
+            p.add_argument("--seconds", type=float, default=3.0, help="timed seconds per precision")
+        p.add_argument("--json", action="store_true")
+        p.set_defaults(func=func)

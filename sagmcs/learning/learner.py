@@ -1,0 +1,182 @@
+"""Learners: own the online and target networks, the temperature and the optimisers, and turn
+sampled batches into updates.
+
+    learner = make_learner(cfg)
+    for _ in range(num_updates):
+        stats = learner.update(replay.sample(cfg.learning.batch_size))   # {"loss": …, "alpha": …}
+    weights = learner.policy_weights()                                     # for actors
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import numpy as np
+import torch
+
+from sagmcs.config import Config
+from sagmcs.core import Learner
+from sagmcs.env.physics import NUM_ACTIONS
+from sagmcs.learning import losses
+from sagmcs.models import build_model, obs_to_torch
+
+GRAD_CLIP = 10.0
+
+
+def _inputs(batch: dict[str, Any], prefix: str = ""):
+    obs = batch[f"{prefix}obs"]
+    inp = obs_to_torch(obs, batch[f"{prefix}adjacency"])
+    key = "next_hidden" if prefix else "hidden"
+    hidden = batch.get(key)
+    return inp, (torch.from_numpy(np.ascontiguousarray(hidden)) if hidden is not None else None)
+
+
+def _autocast(cfg: Config):
+    return torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.learning.precision == "bf16")
+
+
+class QLearner(Learner):
+    """Soft-Q (ms-SDRGN and its ablations) or max-Q (DQN, DGN, -Soft) learning on joint
+    transitions: every UAV of a sampled env step is one term of the loss."""
+
+    def __init__(self, cfg: Config):
+        self.cfg = cfg
+        ln = cfg.learning
+        self.soft = cfg.model.soft and cfg.model.kind == "ms_sdrgn"
+        self.model = build_model(cfg.model, cfg.env)
+        self.target = copy.deepcopy(self.model).requires_grad_(False)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=ln.lr)
+        self.alpha = torch.nn.Parameter(torch.tensor(float(ln.alpha_init)))
+        self.alpha_optimizer = torch.optim.Adam([self.alpha], lr=ln.alpha_lr)
+        self.entropy_target = losses.target_entropy(NUM_ACTIONS, ln.target_entropy_fraction)
+        self.updates = 0
+
+    def update(self, batch: dict[str, Any]) -> dict[str, float]:
+        ln = self.cfg.learning
+        inp, hidden = _inputs(batch)
+        next_inp, next_hidden = _inputs(batch, "next_")
+        actions = torch.from_numpy(batch["actions"]).long()
+        rewards = torch.from_numpy(batch["rewards"]).float()
+        done = torch.from_numpy(batch["done"]).bool()
+
+        with _autocast(self.cfg):
+            q, _ = self.model(inp, hidden)
+            with torch.no_grad():
+                next_q, _ = self.target(next_inp, next_hidden)
+        q, next_q = q.float(), next_q.float()
+        with torch.no_grad():
+            alpha = self.alpha.detach()
+            if self.soft:
+                y = losses.soft_q_target(rewards, next_q, alpha, ln.gamma, done)
+            else:
+                y = losses.max_q_target(rewards, next_q, ln.gamma, done)
+        loss = losses.q_loss(q, actions, y)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), GRAD_CLIP)
+        self.optimizer.step()
+
+        mean_entropy = losses.entropy(q.detach() / alpha).mean()
+        if self.soft:
+            self.alpha_optimizer.zero_grad(set_to_none=True)
+            losses.temperature_loss(self.alpha, mean_entropy, self.entropy_target).backward()
+            self.alpha_optimizer.step()
+            losses.clamp_alpha_(self.alpha)
+
+        self.updates += 1
+        if self.updates % ln.target_update_interval == 0:
+            self.target.load_state_dict(self.model.state_dict())
+        return {"loss": float(loss), "alpha": self.temperature, "entropy": float(mean_entropy),
+                "q_mean": float(q.detach().mean()), "grad_norm": float(grad_norm)}
+
+    # ------------------------------------------------------------------ weights and state
+    def policy_weights(self) -> dict[str, torch.Tensor]:
+        return {k: v.detach().clone() for k, v in self.model.state_dict().items()}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"model": self.model.state_dict(), "target": self.target.state_dict(),
+                "optimizer": self.optimizer.state_dict(), "alpha": self.alpha.detach().clone(),
+                "alpha_optimizer": self.alpha_optimizer.state_dict(), "updates": self.updates}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.model.load_state_dict(state["model"])
+        self.target.load_state_dict(state["target"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        with torch.no_grad():
+            self.alpha.copy_(state["alpha"])
+        self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
+        self.updates = int(state["updates"])
+
+    @property
+    def temperature(self) -> float:
+        return float(self.alpha.detach())
+
+
+class MaacLearner(Learner):
+    """MAAC: decentralised soft actors and a centralised attention critic (Iqbal & Sha 2019),
+    with a fixed entropy weight α = learning.alpha_init."""
+
+    def __init__(self, cfg: Config):
+        self.cfg = cfg
+        ln = cfg.learning
+        self.model = build_model(cfg.model, cfg.env)
+        self.target = copy.deepcopy(self.model).requires_grad_(False)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=ln.lr)
+        self.alpha_value = float(ln.alpha_init)
+        self.updates = 0
+
+    def update(self, batch: dict[str, Any]) -> dict[str, float]:
+        ln = self.cfg.learning
+        inp, _ = _inputs(batch)
+        next_inp, _ = _inputs(batch, "next_")
+        actions = torch.from_numpy(batch["actions"]).long()
+        rewards = torch.from_numpy(batch["rewards"]).float()
+        done = torch.from_numpy(batch["done"]).bool()
+
+        with torch.no_grad(), _autocast(self.cfg):
+            next_logits = self.target.actor(next_inp).float()
+            next_actions = torch.distributions.Categorical(logits=next_logits).sample()
+            next_q = self.target.critic(next_inp, next_actions).float()
+        y = losses.maac_critic_target(rewards, next_q, next_logits, next_actions,
+                                      self.alpha_value, ln.gamma, done)
+        with _autocast(self.cfg):
+            q_all = self.model.critic(inp, actions).float()
+            logits = self.model.actor(inp).float()
+        critic_loss = losses.q_loss(q_all, actions, y)
+        policy_actions = torch.distributions.Categorical(logits=logits.detach()).sample()
+        with torch.no_grad(), _autocast(self.cfg):
+            q_policy = self.model.critic(inp, policy_actions).float()
+        actor_loss = losses.maac_actor_loss(logits, q_policy, policy_actions, self.alpha_value)
+
+        self.optimizer.zero_grad(set_to_none=True)
+        (critic_loss + actor_loss).backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), GRAD_CLIP)
+        self.optimizer.step()
+        self.updates += 1
+        if self.updates % ln.target_update_interval == 0:
+            self.target.load_state_dict(self.model.state_dict())
+        return {"loss": float(critic_loss), "actor_loss": float(actor_loss),
+                "alpha": self.alpha_value, "entropy": float(losses.entropy(logits.detach()).mean()),
+                "q_mean": float(q_all.detach().mean()), "grad_norm": float(grad_norm)}
+
+    def policy_weights(self) -> dict[str, torch.Tensor]:
+        return {k: v.detach().clone() for k, v in self.model.state_dict().items()}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"model": self.model.state_dict(), "target": self.target.state_dict(),
+                "optimizer": self.optimizer.state_dict(), "updates": self.updates}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.model.load_state_dict(state["model"])
+        self.target.load_state_dict(state["target"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.updates = int(state["updates"])
+
+    @property
+    def temperature(self) -> float:
+        return self.alpha_value
+
+
+def make_learner(cfg: Config) -> Learner:
+    return MaacLearner(cfg) if cfg.model.kind == "maac" else QLearner(cfg)

@@ -1,0 +1,46 @@
+"""Exploration schedules and action selection (DESIGN §3, paper §5.1)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+#: Shape of the exponential decay of ε for stochastic policies: ε(1) = 0 exactly.
+DECAY_RATE = 5.0
+
+
+def epsilon_soft(progress: float, start: float) -> float:
+    """ε-multinomial: starts at ``start`` and decays exponentially to 0 at the end of training."""
+    p = min(max(progress, 0.0), 1.0)
+    return start * (math.exp(-DECAY_RATE * p) - math.exp(-DECAY_RATE)) / (1 - math.exp(-DECAY_RATE))
+
+
+def epsilon_greedy(progress: float, start: float, end: float, decay_fraction: float) -> float:
+    """ε-greedy: exponential decay from ``start`` to ``end`` at ``decay_fraction`` of training,
+    then constant."""
+    p = min(max(progress, 0.0) / max(decay_fraction, 1e-12), 1.0)
+    return start * (end / start) ** p if start > 0 and end > 0 else start + (end - start) * p
+
+
+def sample_epsilon_multinomial(probs: np.ndarray, epsilon: float,
+                               rng: np.random.Generator) -> np.ndarray:
+    """With probability ε a uniform action, else a sample from π; probs (..., A)."""
+    cdf = np.cumsum(probs, -1)
+    u = rng.random(probs.shape[:-1] + (1,)) * cdf[..., -1:]
+    sampled = (u > cdf).sum(-1)
+    sampled = np.minimum(sampled, probs.shape[-1] - 1)
+    return _explore(sampled, probs.shape[-1], epsilon, rng)
+
+
+def sample_epsilon_greedy(q: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray:
+    """With probability ε a uniform action, else argmax Q; q (..., A)."""
+    return _explore(q.argmax(-1), q.shape[-1], epsilon, rng)
+
+
+def _explore(actions: np.ndarray, num_actions: int, epsilon: float,
+             rng: np.random.Generator) -> np.ndarray:
+    if epsilon <= 0:
+        return actions.astype(np.int64)
+    uniform = rng.integers(0, num_actions, actions.shape)
+    return np.where(rng.random(actions.shape) < epsilon, uniform, actions).astype(np.int64)

@@ -1,0 +1,8 @@
+"""Compact replay (DESIGN §4.3): episodes stored as static world + per-step dynamic state,
+observations rendered at sample time with the environment's own code. numpy only."""
+
+from sagmcs.replay.episode import Episode, EpisodeCollector, pack_adjacency, unpack_adjacency
+from sagmcs.replay.storage import CompactReplay, full_obs_bytes_per_step, obs_shapes
+
+__all__ = ["Episode", "EpisodeCollector", "CompactReplay", "full_obs_bytes_per_step", "obs_shapes",
+           "pack_adjacency", "unpack_adjacency"]

@@ -1,0 +1,335 @@
+"""Compact replay storage (DESIGN §4.3): a fixed-capacity ring of env steps holding whole episodes,
+rendering observations at sample time with the environment's own code.
+
+Layout. The step ring has ``capacity_steps`` rows; row r holds transition t of one episode: the
+state at t (positions, velocities, batteries, satellite cells, packed adjacency, hidden state), the
+action and the reward. Episodes occupy consecutive rows (modulo the capacity) in insertion order, so
+the live rows are always ``[head, head + len)`` mod capacity and the oldest episodes are evicted
+first. The state after an episode's last transition lives with the episode's static world in a slot
+pool (one slot per live episode), which is itself a stacked :class:`~sagmcs.env.world.World`: a
+sampled batch is rendered in one :func:`~sagmcs.env.observe.observe` call with ``env_index``
+mapping each sampled state to its episode's slot, so no raster is copied per sample.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from sagmcs.config import Config, EnvConfig
+from sagmcs.env.observe import State, observe
+from sagmcs.env.world import World
+from sagmcs.replay.episode import Episode, hidden_dtype_of, to_hidden, unpack_adjacency
+
+OBS_KEYS = ("local", "satellite", "satellite_cell", "self")
+
+
+def _env_cfg(cfg) -> EnvConfig:
+    if isinstance(cfg, Config):
+        return cfg.env
+    if isinstance(cfg, EnvConfig):
+        return cfg
+    raise ValueError(f"env_cfg: expected an EnvConfig (or Config), got {type(cfg).__name__}")
+
+
+def obs_shapes(env_cfg) -> dict[str, tuple[int, ...]]:
+    """Per-env-step shapes of the batched observation dict (without the leading E axis)."""
+    c = _env_cfg(env_cfg)
+    U, S, Ls = c.num_uavs, c.window, c.satellite_size
+    return {"local": (U, 3, S, S), "satellite": (3, Ls, Ls), "satellite_cell": (U, 2),
+            "self": (U, c.self_dim)}
+
+
+def full_obs_bytes_per_step(env_cfg) -> int:
+    """Bytes of one env step's observation and next observation stored as float32 arrays, in the
+    batched API's layout (the satellite map once per env plus each UAV's snapshot cell)."""
+    return 2 * 4 * sum(math.prod(s) for s in obs_shapes(env_cfg).values())
+
+
+class CompactReplay:
+    """Fixed-capacity ring of ``capacity_steps`` env steps (transitions) holding whole episodes.
+
+        replay = CompactReplay(cfg.env, capacity_steps=25_000, hidden_size=256)
+        for ep in collector.finish(version):
+            replay.add(ep)
+        batch = replay.sample(256)        # obs/next_obs rendered now; see sample()
+
+    ``hidden_dtype`` is the storage dtype of hidden states (float16 by default, see
+    :mod:`sagmcs.replay.episode`); samples always return them as float32.
+    """
+
+    def __init__(self, env_cfg, capacity_steps: int, hidden_size: int, seed: int = 0,
+                 hidden_dtype="float16"):
+        self.cfg = c = _env_cfg(env_cfg)
+        if int(capacity_steps) != capacity_steps or capacity_steps < 1:
+            raise ValueError(f"capacity_steps: expected an integer >= 1, got {capacity_steps!r}")
+        if int(hidden_size) != hidden_size or hidden_size < 0:
+            raise ValueError(f"hidden_size: expected an integer >= 0, got {hidden_size!r}")
+        self.capacity = int(capacity_steps)
+        self.hidden_size = H = int(hidden_size)
+        self.hidden_dtype = hidden_dtype_of(hidden_dtype)
+        self._rng = np.random.default_rng(seed)
+        U, N = c.num_uavs, self.capacity
+        self._adj_bytes = (U * U + 7) // 8
+
+        # Step ring: row r = one transition (state t, action t, reward t).
+        self._rows = {
+            "uav_xy": np.empty((N, U, 2), np.float64),
+            "uav_v": np.empty((N, U, 2), np.float64),
+            "battery": np.empty((N, U), np.float32),
+            "sat_cell": np.empty((N, U, 2), np.int16),
+            "adjacency": np.empty((N, self._adj_bytes), np.uint8),
+            "actions": np.empty((N, U), np.int8),
+            "rewards": np.empty((N, U), np.float32),
+            "slot": np.empty(N, np.int32),       # episode slot of the row
+            "t": np.empty(N, np.int32),          # step index within its episode
+        }
+        if H:
+            self._rows["hidden"] = np.empty((N, U, H), self.hidden_dtype)
+
+        # Slot pool: static world + final state + bookkeeping of each live episode.
+        self._num_slots = 0
+        self._slots: dict[str, np.ndarray] = {}
+        self._grow_slots(max(2, -(-self.capacity // max(1, c.episode_length)) + 1))
+        self._free: list[int] = list(range(self._num_slots - 1, -1, -1))
+        self._live: deque[int] = deque()      # slots of live episodes, oldest first
+        self._head = 0                         # ring row of the oldest live transition
+        self._used = 0                         # live transitions
+        self._episodes_added = 0
+        self._steps_added = 0
+
+    # ------------------------------------------------------------------ sizes
+    def __len__(self) -> int:
+        return self._used
+
+    @property
+    def num_episodes(self) -> int:
+        return len(self._live)
+
+    @property
+    def episodes_added(self) -> int:
+        return self._episodes_added
+
+    @property
+    def steps_added(self) -> int:
+        return self._steps_added
+
+    def _row_bytes(self) -> int:
+        return sum(a.nbytes // a.shape[0] for a in self._rows.values())
+
+    def _slot_bytes(self) -> int:
+        return sum(a.nbytes // a.shape[0] for a in self._slots.values())
+
+    def nbytes(self) -> int:
+        """Bytes of every array the replay holds (allocated at full capacity up front)."""
+        return sum(a.nbytes for a in self._rows.values()) + sum(a.nbytes for a in self._slots.values())
+
+    def stored_nbytes(self) -> int:
+        """Bytes of the live contents: live rows plus the slots of live episodes."""
+        return self._used * self._row_bytes() + len(self._live) * self._slot_bytes()
+
+    def bytes_per_step(self) -> float:
+        """Stored bytes per stored env step, each episode's static world and final state
+        amortised over its steps."""
+        if self._used == 0:
+            raise ValueError("bytes_per_step: the replay is empty")
+        return self.stored_nbytes() / self._used
+
+    def stats(self) -> dict:
+        return {"steps": self._used, "episodes": len(self._live), "capacity_steps": self.capacity,
+                "episodes_added": self._episodes_added, "steps_added": self._steps_added,
+                "nbytes": self.nbytes(), "stored_nbytes": self.stored_nbytes()}
+
+    # ------------------------------------------------------------------ insertion
+    def add(self, episode: Episode) -> None:
+        """Insert one episode, evicting the oldest episodes as needed."""
+        self._check_episode(episode)
+        n = episode.num_steps
+        while self.capacity - self._used < n:
+            self._evict_oldest()
+        if not self._free:
+            self._grow_slots(2 * self._num_slots)
+        slot = self._free.pop()
+        s = self._slots
+        for name in ("poi_xy", "poi_data", "station_xy", "obstacle_grid", "local_static",
+                     "satellite_static"):
+            s[name][slot] = getattr(episode, name)
+        s["final_xy"][slot] = episode.uav_xy[n]
+        s["final_v"][slot] = episode.uav_v[n]
+        s["final_battery"][slot] = episode.battery[n]
+        s["final_sat_cell"][slot] = episode.sat_cell[n]
+        s["final_adjacency"][slot] = episode.adjacency[n]
+        s["length"][slot] = n
+        s["weights_version"][slot] = episode.weights_version
+        s["episode_id"][slot] = self._episodes_added
+        hidden = None
+        if self.hidden_size:
+            hidden = episode.hidden
+            if hidden.dtype != self.hidden_dtype:
+                hidden = to_hidden(hidden, self.hidden_dtype, "add")
+            s["final_hidden"][slot] = hidden[n]
+
+        start = (self._head + self._used) % self.capacity
+        first = min(n, self.capacity - start)
+        cols = {"uav_xy": episode.uav_xy, "uav_v": episode.uav_v, "battery": episode.battery,
+                "sat_cell": episode.sat_cell, "adjacency": episode.adjacency,
+                "actions": episode.actions, "rewards": episode.rewards, "hidden": hidden}
+        for name, arr in self._rows.items():
+            if name == "slot":
+                src = np.full(n, slot, np.int32)
+            elif name == "t":
+                src = np.arange(n, dtype=np.int32)
+            else:
+                src = cols[name][:n]
+            arr[start:start + first] = src[:first]
+            if first < n:
+                arr[:n - first] = src[first:]
+        self._live.append(slot)
+        self._used += n
+        self._episodes_added += 1
+        self._steps_added += n
+
+    def _evict_oldest(self) -> None:
+        slot = self._live.popleft()
+        n = int(self._slots["length"][slot])
+        self._head = (self._head + n) % self.capacity
+        self._used -= n
+        self._free.append(slot)
+
+    def _grow_slots(self, num: int) -> None:
+        c, U, H = self.cfg, self.cfg.num_uavs, self.hidden_size
+        L, R, Ls = c.map_size, c.r_obs, c.satellite_size
+        P = L + 2 * R
+        spec = {
+            "poi_xy": ((c.num_pois, 2), np.float64), "poi_data": ((c.num_pois,), np.float64),
+            "station_xy": ((c.num_stations, 2), np.float64), "obstacle_grid": ((L, L), bool),
+            "local_static": ((2, P, P), np.float32), "satellite_static": ((2, Ls, Ls), np.float32),
+            "final_xy": ((U, 2), np.float64), "final_v": ((U, 2), np.float64),
+            "final_battery": ((U,), np.float32), "final_sat_cell": ((U, 2), np.int16),
+            "final_adjacency": ((self._adj_bytes,), np.uint8),
+            "length": ((), np.int64), "weights_version": ((), np.int64), "episode_id": ((), np.int64),
+        }
+        if H:
+            spec["final_hidden"] = ((U, H), self.hidden_dtype)
+        old, new = self._num_slots, num
+        grown = {}
+        for name, (shape, dtype) in spec.items():
+            arr = np.empty((new,) + shape, dtype)
+            if old:
+                arr[:old] = self._slots[name]
+            grown[name] = arr
+        self._slots = grown
+        if old:
+            self._free.extend(range(new - 1, old - 1, -1))
+        self._num_slots = new
+        s = self._slots
+        self._world = World(poi_xy=s["poi_xy"], poi_data=s["poi_data"], station_xy=s["station_xy"],
+                            obstacle_grid=s["obstacle_grid"], local_static=s["local_static"],
+                            satellite_static=s["satellite_static"])
+
+    def _check_episode(self, ep) -> None:
+        if not isinstance(ep, Episode):
+            raise ValueError(f"add: expected an Episode, got {type(ep).__name__}")
+        c, U, H = self.cfg, self.cfg.num_uavs, self.hidden_size
+        n = ep.actions.shape[0] if getattr(ep.actions, "ndim", 0) >= 1 else -1
+        if n < 1:
+            raise ValueError(f"add: an episode needs at least one transition, got actions of shape "
+                             f"{np.shape(ep.actions)}")
+        if n > self.capacity:
+            raise ValueError(f"add: the episode has {n} steps but the capacity is {self.capacity}")
+        L, R, Ls = c.map_size, c.r_obs, c.satellite_size
+        P = L + 2 * R
+        expect = {
+            "poi_xy": (c.num_pois, 2), "poi_data": (c.num_pois,), "station_xy": (c.num_stations, 2),
+            "obstacle_grid": (L, L), "local_static": (2, P, P), "satellite_static": (2, Ls, Ls),
+            "uav_xy": (n + 1, U, 2), "uav_v": (n + 1, U, 2), "battery": (n + 1, U),
+            "sat_cell": (n + 1, U, 2), "adjacency": (n + 1, self._adj_bytes),
+            "actions": (n, U), "rewards": (n, U),
+        }
+        for name, shape in expect.items():
+            got = np.shape(getattr(ep, name))
+            if got != shape:
+                raise ValueError(f"episode.{name}: expected shape {shape} for this env config "
+                                 f"(T = {n}), got {got}")
+        if H == 0:
+            if ep.hidden is not None:
+                raise ValueError(f"episode.hidden: this replay has hidden_size 0 but the episode "
+                                 f"holds hidden states of shape {np.shape(ep.hidden)}")
+        elif ep.hidden is None or np.shape(ep.hidden) != (n + 1, U, H):
+            got = None if ep.hidden is None else np.shape(ep.hidden)
+            raise ValueError(f"episode.hidden: expected shape {(n + 1, U, H)}, got {got}")
+        if int(ep.weights_version) != ep.weights_version:
+            raise ValueError(f"episode.weights_version: expected an integer, got {ep.weights_version!r}")
+
+    # ------------------------------------------------------------------ sampling
+    def sample(self, batch_size: int, rng: np.random.Generator | int | None = None) -> dict:
+        """A batch of ``batch_size`` transitions drawn uniformly (with replacement) from the live
+        ones, with observations rendered now:
+
+        ``obs``/``next_obs`` (dicts: local (B,U,3,S,S), satellite (B,3,Ls,Ls), satellite_cell
+        (B,U,2) int64, self (B,U,D)), ``adjacency``/``next_adjacency`` (B,U,U) bool, ``actions``
+        (B,U) int64, ``rewards`` (B,U) float32, ``hidden``/``next_hidden`` (B,U,H) float32 (None when
+        hidden_size = 0), ``done`` (B,) bool (always False: episode ends are truncations, so targets
+        bootstrap), ``weights_version`` (B,) int64, and for bookkeeping ``episode_id`` (B,) (insertion
+        counter of the episode) and ``t`` (B,) (step within the episode).
+
+        ``rng``: a numpy Generator or seed; default the replay's own generator."""
+        if isinstance(batch_size, bool) or int(batch_size) != batch_size or batch_size < 1:
+            raise ValueError(f"batch_size: expected an integer >= 1, got {batch_size!r}")
+        if self._used == 0:
+            raise ValueError("sample: the replay is empty; add episodes first")
+        if batch_size > self._used:
+            raise ValueError(f"sample: batch_size {batch_size} exceeds the {self._used} stored steps")
+        if rng is None:
+            rng = self._rng
+        elif not isinstance(rng, np.random.Generator):
+            rng = np.random.default_rng(rng)
+        k = rng.integers(0, self._used, int(batch_size))
+        return self._gather((self._head + k) % self.capacity)
+
+    def _gather(self, rows: np.ndarray) -> dict:
+        """The batch for explicit ring rows (see :meth:`sample`); rows must be live."""
+        rows = np.asarray(rows, dtype=np.int64)
+        R, S = self._rows, self._slots
+        B, U = len(rows), self.cfg.num_uavs
+        slot = R["slot"][rows].astype(np.int64)
+        t = R["t"][rows].astype(np.int64)
+        last = t + 1 == S["length"][slot]
+        nxt = (rows + 1) % self.capacity
+        fin = slot[last]
+
+        def pair(row_name, final_name):
+            cur = R[row_name][rows]
+            nx = R[row_name][nxt]
+            nx[last] = S[final_name][fin]
+            return cur, nx
+
+        xy, nxy = pair("uav_xy", "final_xy")
+        v, nv = pair("uav_v", "final_v")
+        bat, nbat = pair("battery", "final_battery")
+        sat, nsat = pair("sat_cell", "final_sat_cell")
+        adj, nadj = pair("adjacency", "final_adjacency")
+
+        both = State(uav_xy=np.concatenate([xy, nxy]), uav_v=np.concatenate([v, nv]),
+                     battery=np.concatenate([bat, nbat]).astype(np.float64),
+                     sat_cell=np.concatenate([sat, nsat]).astype(np.int64), t=-1)
+        rendered = observe(self.cfg, self._world, both, env_index=np.concatenate([slot, slot]))
+        obs = {key: rendered[key][:B] for key in OBS_KEYS}
+        next_obs = {key: rendered[key][B:] for key in OBS_KEYS}
+
+        hidden = next_hidden = None
+        if self.hidden_size:
+            h, nh = pair("hidden", "final_hidden")
+            hidden, next_hidden = h.astype(np.float32), nh.astype(np.float32)
+        return {
+            "obs": obs, "next_obs": next_obs,
+            "adjacency": unpack_adjacency(adj, U), "next_adjacency": unpack_adjacency(nadj, U),
+            "actions": R["actions"][rows].astype(np.int64),
+            "rewards": R["rewards"][rows],
+            "hidden": hidden, "next_hidden": next_hidden,
+            "done": np.zeros(B, dtype=bool),
+            "weights_version": S["weights_version"][slot],
+            "episode_id": S["episode_id"][slot], "t": t,
+        }

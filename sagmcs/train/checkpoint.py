@@ -1,0 +1,86 @@
+"""Checkpoints: written atomically (temp file, fsync, rename), loaded without running code
+(``torch.load(weights_only=True)``), and refused with one line when they do not fit."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from sagmcs.config import Config, ConfigError, config_from_dict, load_config
+
+FORMAT = "sagmcs-checkpoint-v1"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, truncated, corrupt or made for another model."""
+
+
+def save_checkpoint(path: str | Path, cfg: Config, learner_state: dict[str, Any],
+                    counters: dict[str, int], rng_state: dict[str, Any]) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {"format": FORMAT, "config": cfg.to_dict(), "learner": learner_state,
+               "counters": dict(counters), "rng": rng_state}
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_checkpoint(path: str | Path, expect: Config | None = None) -> tuple[Config, dict[str, Any]]:
+    """(config stored in the checkpoint, payload). With ``expect``, refuse a checkpoint whose
+    model or observation shapes differ from that config's."""
+    path = Path(path)
+    if path.is_dir():
+        path = latest_checkpoint(path) or path / "latest.pt"
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint: no such file {path}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # truncated zip, pickle errors, disallowed globals
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise CheckpointError(f"checkpoint: {path} is truncated or corrupt ({reason[:120]})") from None
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise CheckpointError(f"checkpoint: {path} is not a sagmcs checkpoint")
+    try:
+        stored = load_config(config_from_dict(payload["config"]))
+    except (ConfigError, TypeError, KeyError) as exc:
+        raise CheckpointError(f"checkpoint: {path} holds an invalid config ({exc})") from None
+    if expect is not None:
+        _check_compatible(path, stored, expect)
+    return stored, payload
+
+
+def latest_checkpoint(directory: str | Path) -> Path | None:
+    directory = Path(directory)
+    latest = directory / "latest.pt"
+    return latest if latest.is_file() else None
+
+
+def _shape_fields(cfg: Config) -> dict[str, Any]:
+    """What decides parameter shapes: the model config and the observation geometry."""
+    env = cfg.env
+    return {**{f"model.{k}": v for k, v in dataclasses.asdict(cfg.model).items()},
+            "env.num_stations": env.num_stations, "env.window": env.window,
+            "env.satellite_size": env.satellite_size}
+
+
+def _check_compatible(path: Path, stored: Config, expect: Config) -> None:
+    a, b = _shape_fields(stored), _shape_fields(expect)
+    diff = [k for k in a if a[k] != b[k]]
+    if diff:
+        k = diff[0]
+        raise CheckpointError(f"checkpoint: {path} was made for a different model ({k} = {a[k]!r}, "
+                              f"this config has {b[k]!r})")
