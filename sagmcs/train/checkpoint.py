@@ -44,7 +44,7 @@ def load_checkpoint(path: str | Path, expect: Config | None = None) -> tuple[Con
     model or observation shapes differ from that config's."""
     path = Path(path)
     if path.is_dir():
-        path = latest_checkpoint(path) or path / "latest.pt"
+        path = latest_checkpoint(path) or path / "checkpoints" / "latest.pt"
     if not path.is_file():
         raise CheckpointError(f"checkpoint: no such file {path}")
     try:
@@ -64,9 +64,11 @@ def load_checkpoint(path: str | Path, expect: Config | None = None) -> tuple[Con
 
 
 def latest_checkpoint(directory: str | Path) -> Path | None:
-    directory = Path(directory)
-    latest = directory / "latest.pt"
-    return latest if latest.is_file() else None
+    """``latest.pt`` of a run directory or of its ``checkpoints/`` folder."""
+    for candidate in (Path(directory) / "checkpoints" / "latest.pt", Path(directory) / "latest.pt"):
+        if candidate.is_file():
+            return candidate
+    return None
 
 
 def _shape_fields(cfg: Config) -> dict[str, Any]:
