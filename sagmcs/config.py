@@ -217,6 +217,8 @@ class LearningConfig:
     """Fraction of training over which ε decays."""
     seed: int = 0
     """Training seed."""
+    reward_scale: float = 1.0
+    """Rewards are multiplied by this in the loss (targets keep a CPU-friendly magnitude)."""
     precision: str = "fp32"
     """Learner arithmetic: fp32 (the reference) or bf16 (CPU autocast for the networks)."""
 
@@ -513,7 +515,7 @@ def validate(cfg: Config) -> None:
 
     ln = cfg.learning
     _check(0.0 <= ln.gamma <= 1.0, "learning.gamma", f"must be in [0, 1], got {ln.gamma}")
-    for name in ("lr", "alpha_lr", "alpha_init"):
+    for name in ("lr", "alpha_lr", "alpha_init", "reward_scale"):
         _positive(ln, "learning", name)
     for name in ("batch_size", "updates_per_episode", "target_update_interval", "episodes"):
         _positive_int(ln, "learning", name)

@@ -25,13 +25,14 @@ global backend are never touched, so rendering is safe inside servers, tests and
 from __future__ import annotations
 
 import os
-import secrets
 import threading
 import weakref
 from pathlib import Path
 from typing import Iterable, Sequence
 
 import numpy as np
+
+from sagmcs.files import atomic_write
 
 # Figure layout, in inches; the dpi scales the whole picture to ``size_px``.
 _FIG_IN = 6.4
@@ -67,7 +68,7 @@ def save_png(frame: np.ndarray, path: str | os.PathLike) -> Path:
     from PIL import Image
 
     image = Image.fromarray(_check_frame(frame, "frame"))
-    return _atomic_write(path, lambda f: image.save(f, format="PNG"))
+    return atomic_write(path, lambda f: image.save(f, format="PNG"))
 
 
 def save_gif(frames: Sequence[np.ndarray] | Iterable[np.ndarray], path: str | os.PathLike,
@@ -98,7 +99,7 @@ def save_gif(frames: Sequence[np.ndarray] | Iterable[np.ndarray], path: str | os
         images[0].save(f, format="GIF", save_all=True, append_images=images[1:],
                        duration=duration, loop=0, disposal=1, optimize=False)
 
-    return _atomic_write(path, write)
+    return atomic_write(path, write)
 
 
 class EpisodeRecorder:
@@ -160,35 +161,6 @@ def _check_frame(frame, name: str) -> np.ndarray:
     if arr.dtype != np.uint8:
         raise ValueError(f"{name}: expected dtype uint8, got {arr.dtype}")
     return np.ascontiguousarray(arr)
-
-
-def _atomic_write(path, write) -> Path:
-    """Run ``write(file)`` on a temp file next to ``path`` and rename it into place, so readers
-    never see a half-written file; the temp file is removed if anything fails."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    for _ in range(100):
-        tmp = path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
-        try:   # O_EXCL: never clobber; mode 0666 minus the umask, like an ordinary open()
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-            break
-        except FileExistsError:
-            continue
-    else:
-        raise FileExistsError(f"could not create a temporary file next to {path}")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return path
 
 
 def _snapshot(env, info: dict | None, e: int) -> dict:

@@ -24,6 +24,14 @@ from sagmcs.models import build_model, obs_to_torch
 GRAD_CLIP = 10.0
 
 
+def _tensors(batch: dict[str, Any]):
+    """(inputs, hidden, next inputs, next hidden, actions, rewards, done) of a replay batch."""
+    inp, hidden = _inputs(batch)
+    next_inp, next_hidden = _inputs(batch, "next_")
+    return (inp, hidden, next_inp, next_hidden, torch.from_numpy(batch["actions"]).long(),
+            torch.from_numpy(batch["rewards"]).float(), torch.from_numpy(batch["done"]).bool())
+
+
 def _inputs(batch: dict[str, Any], prefix: str = ""):
     obs = batch[f"{prefix}obs"]
     inp = obs_to_torch(obs, batch[f"{prefix}adjacency"])
@@ -54,11 +62,8 @@ class QLearner(Learner):
 
     def update(self, batch: dict[str, Any]) -> dict[str, float]:
         ln = self.cfg.learning
-        inp, hidden = _inputs(batch)
-        next_inp, next_hidden = _inputs(batch, "next_")
-        actions = torch.from_numpy(batch["actions"]).long()
-        rewards = torch.from_numpy(batch["rewards"]).float()
-        done = torch.from_numpy(batch["done"]).bool()
+        inp, hidden, next_inp, next_hidden, actions, rewards, done = _tensors(batch)
+        rewards = rewards * ln.reward_scale
 
         with _autocast(self.cfg):
             q, _ = self.model(inp, hidden)
@@ -128,11 +133,8 @@ class MaacLearner(Learner):
 
     def update(self, batch: dict[str, Any]) -> dict[str, float]:
         ln = self.cfg.learning
-        inp, _ = _inputs(batch)
-        next_inp, _ = _inputs(batch, "next_")
-        actions = torch.from_numpy(batch["actions"]).long()
-        rewards = torch.from_numpy(batch["rewards"]).float()
-        done = torch.from_numpy(batch["done"]).bool()
+        inp, _, next_inp, _, actions, rewards, done = _tensors(batch)
+        rewards = rewards * ln.reward_scale
 
         with torch.no_grad(), _autocast(self.cfg):
             next_logits = self.target.actor(next_inp).float()

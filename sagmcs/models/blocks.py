@@ -38,6 +38,13 @@ def conv_stack(in_channels: int, convs: Sequence[tuple[int, int]]) -> nn.Sequent
     return nn.Sequential(*layers)
 
 
+def compress_data(grid: Tensor, channel_dim: int) -> Tensor:
+    """log1p of the PoI-data channel (channel 0): raw sums of d(k) grow with how many PoIs share
+    a cell or block; the other channels (obstacles, UAVs, the −1 mark) pass unchanged."""
+    data, rest = grid.narrow(channel_dim, 0, 1), grid.narrow(channel_dim, 1, grid.shape[channel_dim] - 1)
+    return torch.cat([torch.log1p(data), rest], dim=channel_dim)
+
+
 class GridEncoder(nn.Module):
     """(N, C, H, W) → (N, widths[-1]): a conv stack (none = an MLP on the flattened grid), flatten,
     then Linear+ReLU layers. The flatten size comes from a dummy forward at init. The convs run
@@ -128,8 +135,8 @@ class ObservationEncoder(nn.Module):
 
     def forward(self, inp: dict[str, Tensor]) -> Tensor:
         B, U = inp["self"].shape[:2]
-        e_local = self.local_net(inp["local"].flatten(0, 1)).view(B, U, -1)
-        e_global = self.global_net(inp["satellite"], inp["satellite_cell"])
+        e_local = self.local_net(compress_data(inp["local"], 2).flatten(0, 1)).view(B, U, -1)
+        e_global = self.global_net(compress_data(inp["satellite"], 1), inp["satellite_cell"])
         e_self = self.self_net(inp["self"])
         return self.fuse(torch.cat([e_local, e_global.to(e_local.dtype), e_self.to(e_local.dtype)],
                                    dim=-1))

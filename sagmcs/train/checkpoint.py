@@ -4,14 +4,13 @@
 from __future__ import annotations
 
 import dataclasses
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from sagmcs.config import Config, ConfigError, config_from_dict, load_config
+from sagmcs.files import atomic_write
 
 FORMAT = "sagmcs-checkpoint-v1"
 
@@ -26,16 +25,7 @@ def save_checkpoint(path: str | Path, cfg: Config, learner_state: dict[str, Any]
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {"format": FORMAT, "config": cfg.to_dict(), "learner": learner_state,
                "counters": dict(counters), "rng": rng_state}
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(payload, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(path, lambda f: torch.save(payload, f))
     return path
 
 

@@ -5,12 +5,11 @@ batch). Every file is written whole or appended line by line, so a crash leaves 
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from sagmcs.config import Config, ConfigError, config_from_dict, config_hash
+from sagmcs.files import atomic_write
 
 #: Fields a resumed run may change: how long to train.
 RESUMABLE_CHANGES = ("learning.episodes",)
@@ -18,19 +17,6 @@ RESUMABLE_CHANGES = ("learning.episodes",)
 
 class RunDirError(ConfigError):
     """The run directory cannot be used as asked."""
-
-
-def write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -62,8 +48,8 @@ class RunDir:
             raise RunDirError(f"--run-dir: {self.path} already holds a run; pass --resume to "
                               "continue it or choose another directory")
         self.checkpoints.mkdir(parents=True, exist_ok=True)
-        write_atomic(self.config_file, json.dumps(
-            {"config_hash": config_hash(cfg), **cfg.to_dict()}, indent=2) + "\n")
+        text = json.dumps({"config_hash": config_hash(cfg), **cfg.to_dict()}, indent=2) + "\n"
+        atomic_write(self.config_file, lambda f: f.write(text.encode()))
 
     def _check_same_run(self, cfg: Config) -> None:
         try:

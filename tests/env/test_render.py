@@ -115,20 +115,6 @@ def test_gif_frames_loop_and_no_temp_files(env, tmp_path):
     assert os.listdir(path.parent) == ["episode.gif"]
 
 
-def test_failed_write_keeps_the_old_file_and_leaves_no_temp(tmp_path):
-    path = tmp_path / "keep.png"
-    path.write_bytes(b"old")
-
-    def boom(f):
-        f.write(b"partial")
-        raise RuntimeError("disk full")
-
-    with pytest.raises(RuntimeError, match="disk full"):
-        render._atomic_write(path, boom)
-    assert path.read_bytes() == b"old"
-    assert os.listdir(tmp_path) == ["keep.png"]
-
-
 def test_recorder_over_a_short_rollout(env, tmp_path):
     rng = np.random.default_rng(0)
     rec = EpisodeRecorder(env, index=1, size_px=SIZE)

@@ -9,6 +9,7 @@ import torch
 
 from sagmcs.config import load_config
 from sagmcs.models import build_model, masked_attention
+from sagmcs.models.blocks import compress_data
 
 U = 7
 CHAIN = load_config("tiny", [f"env.num_uavs={U}"])
@@ -144,14 +145,14 @@ def test_per_agent_view_carries_the_minus_one_mark():
         rest = views[uav, 2].clone()
         rest[row, col] = inp["satellite"][0, 2, row, col]
         assert torch.equal(rest, inp["satellite"][0, 2])
-        assert torch.equal(views[uav, :2], inp["satellite"][0, :2])
+        assert torch.equal(views[uav, :2], compress_data(inp["satellite"], 1)[0, :2])
 
 
 def test_shared_satellite_encodes_the_map_once_per_env():
     inp = chain_input()
     shared = model_for(shared_satellite=True)
     (maps,) = grid_encoder_inputs(shared, inp)
-    assert torch.equal(maps, inp["satellite"])                 # (B, 3, Ls, Ls), no −1 mark
+    assert torch.equal(maps, compress_data(inp["satellite"], 1))                 # (B, 3, Ls, Ls), no −1 mark
     q_shared, h_shared = shared(inp, None)
     q_agent, h_agent = model_for()(inp, None)
     assert q_shared.shape == q_agent.shape and h_shared.shape == h_agent.shape
