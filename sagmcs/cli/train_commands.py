@@ -138,6 +138,18 @@ def cmd_render(args) -> int:
     return 0
 
 
+def cmd_plot(args) -> int:
+    from sagmcs.train.checkpoint import load_checkpoint
+    from sagmcs.train.plots import plot_learning_curves
+    references = None
+    if args.references:
+        cfg, _ = load_checkpoint(args.run_dir)
+        references = dict(_reference_rows(cfg, cfg.eval.episodes, cfg.eval.seed))
+    path = plot_learning_curves(args.run_dir, args.out, references)
+    console().print(f"learning curves written to {path}")
+    return 0
+
+
 def add_parsers(sub) -> None:
     from sagmcs.cli.common import add_config_args, positive_int
 
@@ -149,6 +161,13 @@ def add_parsers(sub) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in --run-dir")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("plot", help="learning curves of a run directory as PNG")
+    p.add_argument("--run-dir", required=True)
+    p.add_argument("--out", required=True, help="PNG path")
+    p.add_argument("--references", action="store_true",
+                   help="draw random and greedy on the run's evaluation seeds")
+    p.set_defaults(func=cmd_plot)
 
     for name, helptext in (("evaluate", "evaluate a checkpoint or a reference policy"),
                            ("render", "render one episode of a checkpoint or reference policy")):

@@ -92,7 +92,7 @@ class QLearner(Learner):
         self.updates += 1
         if self.updates % ln.target_update_interval == 0:
             self.target.load_state_dict(self.model.state_dict())
-        return {"loss": float(loss), "alpha": self.temperature, "entropy": float(mean_entropy),
+        return {"loss": float(loss.detach()), "alpha": self.temperature, "entropy": float(mean_entropy),
                 "q_mean": float(q.detach().mean()), "grad_norm": float(grad_norm)}
 
     # ------------------------------------------------------------------ weights and state
@@ -158,7 +158,7 @@ class MaacLearner(Learner):
         self.updates += 1
         if self.updates % ln.target_update_interval == 0:
             self.target.load_state_dict(self.model.state_dict())
-        return {"loss": float(critic_loss), "actor_loss": float(actor_loss),
+        return {"loss": float(critic_loss.detach()), "actor_loss": float(actor_loss.detach()),
                 "alpha": self.alpha_value, "entropy": float(losses.entropy(logits.detach()).mean()),
                 "q_mean": float(q_all.detach().mean()), "grad_norm": float(grad_norm)}
 
