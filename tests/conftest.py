@@ -6,10 +6,20 @@ tests can use them without the function-scoped-fixture health check.
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
+import os
 
-from sagmcs.config import load_config
+# One compute thread per process (and per CLI subprocess): test timings and results must not
+# depend on OpenMP spinning against whatever else runs on a 2-core machine.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+torch.set_num_threads(1)
+
+from sagmcs.config import load_config  # noqa: E402
 from sagmcs.env.batched import SagMcsEnv
 from sagmcs.env.metrics import MetricTracker
 from sagmcs.env.observe import State, satellite_cells

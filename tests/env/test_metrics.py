@@ -93,7 +93,7 @@ def test_final_metrics_end_to_end(helpers):
     """tiny preset (T = 40, E_cap = 20). UAV 0 starts with φ = 0.12 over PoI 0: it senses in
     steps 1–3 (φ = 0.12, 0.07, 0.02 at their start) and is drained afterwards. UAV 1 hovers on a
     station over PoI 1 (recharged every step). UAVs 2, 3 cover nothing. So w = [3, 40, 0]."""
-    cfg = helpers.scene_config("tiny", comm_dropout=0.0)
+    cfg = helpers.scene_config("tiny", comm_dropout=0.0, battery_capacity=20.0)
     env_cfg = cfg.env
     stations = np.array([[30.0, 30.0], [50.0, 50.0], [10.0, 50.0]])
     pois = np.array([[11.0, 11.0], [30.5, 31.0], [45.0, 10.0]])
