@@ -9,7 +9,6 @@ import pytest
 from PIL import Image
 
 import sagmcs
-from sagmcs.env import render
 from sagmcs.env.render import EpisodeRecorder, render_frame, save_gif, save_png
 
 SIZE = 160  # small frames keep the tests fast; the layout scales with the dpi

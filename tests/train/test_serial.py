@@ -51,7 +51,7 @@ def test_same_seed_same_run(tmp_path):
     wa = ckpt.load_checkpoint(tmp_path / "a" / "checkpoints" / "latest.pt")[1]["learner"]["model"]
     wb = ckpt.load_checkpoint(tmp_path / "b" / "checkpoints" / "latest.pt")[1]["learner"]["model"]
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
-    c = train_serial(quick_cfg("learning.seed=1"), tmp_path / "c")
+    train_serial(quick_cfg("learning.seed=1"), tmp_path / "c")
     wc = ckpt.load_checkpoint(tmp_path / "c" / "checkpoints" / "latest.pt")[1]["learner"]["model"]
     assert not all(torch.equal(wa[k], wc[k]) for k in wa)
 

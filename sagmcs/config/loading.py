@@ -1,0 +1,126 @@
+"""Loading: presets, YAML/JSON files and ``key.path=value`` overrides, validated once."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import typing
+from dataclasses import fields, replace
+from pathlib import Path
+from typing import Any, Mapping
+
+from sagmcs.config.presets import PRESETS, preset
+from sagmcs.config.schema import Config, ConfigError
+from sagmcs.config.validation import validate
+
+
+def load_config(source: str | Path | Config | None = "paper",
+                overrides: list[str] | tuple[str, ...] = ()) -> Config:
+    """Build a validated Config from a preset name, a YAML/JSON file or a Config, plus
+    ``key.path=value`` overrides. A file may name ``preset:`` and override any subset."""
+    if isinstance(source, Config):
+        cfg = source
+    elif source is None:
+        cfg = preset("paper")
+    elif str(source) in PRESETS:
+        cfg = preset(str(source))
+    else:
+        cfg = _from_file(Path(source))
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected key.path=value")
+        key, raw = item.split("=", 1)
+        cfg = _set_path(cfg, key.strip(), _parse_scalar(raw.strip()))
+    validate(cfg)
+    return cfg
+
+
+def _from_file(path: Path) -> Config:
+    if not path.is_file():
+        raise ConfigError(f"config: {path} is neither a preset ({', '.join(PRESETS)}) nor a file")
+    text = path.read_text()
+    try:
+        if path.suffix in (".yaml", ".yml"):
+            import yaml
+            data = yaml.safe_load(text) or {}
+        else:
+            data = json.loads(text)
+    except Exception as exc:  # parse errors of either format
+        raise ConfigError(f"config: cannot parse {path}: {str(exc).splitlines()[0]}") from None
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"config: {path} must hold a mapping at the top level")
+    return config_from_dict(data)
+
+
+def config_from_dict(data: Mapping[str, Any]) -> Config:
+    """A Config from a (possibly partial) mapping such as ``Config.to_dict()`` or a parsed file:
+    the named preset (default paper) with the mapping's fields merged over it."""
+    data = dict(data)
+    data.pop("config_hash", None)
+    name = str(data.pop("preset", "paper"))
+    return replace(_merge(preset(name), data, prefix=""), preset=name)
+
+
+def _merge(obj: Any, data: Mapping[str, Any], prefix: str) -> Any:
+    known = [f.name for f in fields(obj)]
+    changes = {}
+    for key, value in data.items():
+        path = f"{prefix}{key}"
+        if key not in known:
+            raise ConfigError(f"{path}: unknown key; known keys: {', '.join(known)}")
+        current = getattr(obj, key)
+        if dataclasses.is_dataclass(current):
+            if not isinstance(value, Mapping):
+                raise ConfigError(f"{path}: expected a mapping of {type(current).__name__} fields")
+            changes[key] = _merge(current, value, prefix=path + ".")
+        else:
+            changes[key] = _coerce(path, typing.get_type_hints(type(obj))[key], value)
+    return replace(obj, **changes)
+
+
+def _set_path(cfg: Config, key: str, value: Any) -> Config:
+    parts = key.split(".")
+    nested: Any = value
+    for part in reversed(parts[1:]):
+        nested = {part: nested}
+    return _merge(cfg, {parts[0]: nested}, prefix="")
+
+
+def _parse_scalar(raw: str) -> Any:
+    import yaml
+    try:
+        return yaml.safe_load(raw)
+    except Exception:
+        return raw
+
+
+def _coerce(path: str, hint: Any, value: Any) -> Any:
+    origin = typing.get_origin(hint)
+    if hint is bool:
+        if isinstance(value, bool):
+            return value
+        raise ConfigError(f"{path}: expected true or false, got {value!r}")
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or float(value) != int(value):
+            raise ConfigError(f"{path}: expected an integer, got {value!r}")
+        return int(value)
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{path}: expected a number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{path}: expected a string, got {value!r}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)) or len(value) != 2 or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            raise ConfigError(f"{path}: expected a pair [low, high] of numbers, got {value!r}")
+        return (float(value[0]), float(value[1]))
+    return value
+
+
+def config_hash(cfg: Config) -> str:
+    blob = json.dumps(cfg.to_dict(), sort_keys=True, default=list).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]

@@ -1,0 +1,55 @@
+"""The presets: paper (exactly DESIGN §3), small (learns within about an hour on 2 cores) and
+tiny (for tests)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+from sagmcs.config.schema import Config, ConfigError
+from sagmcs.config.validation import validate
+
+
+def _preset_overrides() -> dict[str, dict[str, dict[str, Any]]]:
+    return {
+        "paper": {},
+        "small": {
+            "env": dict(num_uavs=6, num_pois=48, scale=0.5, num_disc_obstacles=8,
+                        num_rect_obstacles=12, satellite_size=20, battery_capacity=40.0),
+            "model": dict(hidden=128, head_dim=32),
+            "learning": dict(batch_size=64, episodes=3000, lr=3e-4, alpha_lr=3e-4, gamma=0.95,
+                             reward_scale=0.1),
+            "replay": dict(capacity=20_000, min_size=500),
+            "eval": dict(episodes=8, interval_updates=200),
+        },
+        "tiny": {
+            # A zoomed-out world for tests: radii at scale 1 are enlarged so that at s = 0.3 a UAV
+            # sees PoIs beyond its coverage disc (R_obs 9, R_cov 4), and the battery outlasts an
+            # episode, so a few minutes of learning on 2 cores give a clear signal.
+            "env": dict(num_uavs=4, num_pois=24, scale=0.3, num_disc_obstacles=3,
+                        num_rect_obstacles=4, satellite_size=12, episode_length=40,
+                        coverage_radius=13.4, observation_radius=30.0, comm_radius=40.0,
+                        charge_radius=10.0, battery_capacity=60.0),
+            "model": dict(hidden=32, heads=2, head_dim=16),
+            "learning": dict(batch_size=32, episodes=160, lr=1e-3, alpha_lr=1e-3, gamma=0.9,
+                             updates_per_episode=8, reward_scale=0.1),
+            "replay": dict(capacity=4_000, min_size=200),
+            "services": dict(envs_per_actor=2),
+            "eval": dict(episodes=4, interval_updates=50),
+        },
+    }
+
+
+PRESETS = tuple(_preset_overrides())
+
+
+def preset(name: str) -> Config:
+    """A complete, validated config for ``paper``, ``small`` or ``tiny``."""
+    table = _preset_overrides()
+    if name not in table:
+        raise ConfigError(f"preset: unknown preset {name!r}; choose one of {', '.join(table)}")
+    cfg = Config(preset=name)
+    for section, values in table[name].items():
+        cfg = replace(cfg, **{section: replace(getattr(cfg, section), **values)})
+    validate(cfg)
+    return cfg

@@ -1,0 +1,272 @@
+"""The config tree: frozen dataclasses with a docstring per field (DESIGN §1.1, §2, §3, §4)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """A config value or key is invalid; the message names the field and the allowed range."""
+
+
+@dataclass(frozen=True)
+class EnergyConfig:
+    """Rotor power model P_T(v) and per-step energy e(v) = e0 + η_e·P_T(v) (DESIGN §1.3)."""
+
+    drag_coefficient: float = 1.0
+    """C_D."""
+    front_area: float = 0.2
+    """A in m²."""
+    air_density: float = 1.225
+    """ρ in kg/m³."""
+    weight: float = 8.4
+    """W in N."""
+    width: float = 0.5
+    """b in m."""
+    hover_speed: float = 1.0
+    """v_h in m/s: hovering is flight at v_h."""
+    e0: float = 0.5
+    """Base energy per step; η_e is set so hovering costs exactly e0 + hover_extra."""
+    hover_extra: float = 0.5
+    """η_e·P_T(v_h): the power part of hovering's cost."""
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The SAG-MCS world (DESIGN §1). Lengths are in cells at scale 1."""
+
+    num_uavs: int = 20
+    """U, UAVs sharing one policy."""
+    num_pois: int = 120
+    """K, points of interest (persistent)."""
+    num_stations: int = 3
+    """C, charging stations; station c sits near cluster c mod num_clusters."""
+    num_clusters: int = 3
+    """PoI cluster centres."""
+    num_disc_obstacles: int = 20
+    """Round obstacles."""
+    num_rect_obstacles: int = 30
+    """Axis-aligned rectangular obstacles."""
+    scale: float = 1.0
+    """Scale factor s: map side 200·s, radii, speeds and obstacle sizes ×s (Table 2)."""
+    base_map_size: int = 200
+    """Map side L at scale 1, in cells."""
+    coverage_radius: float = 10.0
+    """R_cov at scale 1."""
+    observation_radius: float = 13.0
+    """R_obs at scale 1 (rounded after scaling); local window side is 2·R_obs+1."""
+    comm_radius: float = 18.0
+    """R_comm at scale 1."""
+    charge_radius: float = 5.0
+    """R_charge at scale 1: within it a UAV is charging."""
+    satellite_size: int = 40
+    """L_sat, the satellite map side in blocks."""
+    satellite_period: int = 5
+    """n: the satellite snapshot refreshes at t = 0, n, 2n, …"""
+    comm_dropout: float = 0.5
+    """Probability that each undirected link drops, independently every step."""
+    episode_length: int = 100
+    """T: steps per episode; the end is a truncation."""
+    battery_capacity: float = 40.0
+    """E_cap in energy units (hovering costs 1 per step)."""
+    a_max: float = 2.0
+    """Full-thrust acceleration at scale 1, cells/step²."""
+    v_max: float = 4.0
+    """Speed limit at scale 1, cells/step (10 m/s)."""
+    drag: float = 0.5
+    """k_drag: fraction of velocity lost per step."""
+    cluster_sigma: float = 0.1
+    """PoI spread around a cluster centre, fraction of L."""
+    station_sigma: float = 0.05
+    """Station spread around its cluster centre, fraction of L."""
+    cluster_min_separation: float = 0.25
+    """Minimum distance between cluster centres, fraction of L."""
+    disc_radius_range: tuple[float, float] = (2.5, 5.0)
+    """Round obstacle radius range at scale 1."""
+    rect_side_range: tuple[float, float] = (5.0, 10.0)
+    """Rectangle side range at scale 1."""
+    poi_data_range: tuple[float, float] = (1.0, 5.0)
+    """d(k) ~ U[lo, hi] before rescaling to Σd = 3K."""
+    energy: EnergyConfig = field(default_factory=EnergyConfig)
+    """Rotor power and energy-per-step model."""
+
+    @property
+    def map_size(self) -> int:
+        return int(math.floor(self.base_map_size * self.scale + 0.5))
+
+    @property
+    def r_cov(self) -> float:
+        return self.coverage_radius * self.scale
+
+    @property
+    def r_obs(self) -> int:
+        return int(math.floor(self.observation_radius * self.scale + 0.5))
+
+    @property
+    def r_comm(self) -> float:
+        return self.comm_radius * self.scale
+
+    @property
+    def r_charge(self) -> float:
+        return self.charge_radius * self.scale
+
+    @property
+    def accel(self) -> float:
+        return self.a_max * self.scale
+
+    @property
+    def speed_limit(self) -> float:
+        return self.v_max * self.scale
+
+    @property
+    def meters_per_cell(self) -> float:
+        return 2.5 / self.scale
+
+    @property
+    def window(self) -> int:
+        return 2 * self.r_obs + 1
+
+    @property
+    def self_dim(self) -> int:
+        return 5 + 2 * self.num_stations
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Heuristic reward coefficients (DESIGN §1.6)."""
+
+    eta_self: float = 0.4
+    """η1: weight of data covered by this UAV alone."""
+    eta_swarm: float = 0.04
+    """η2: weight of data covered by one-hop neighbours (divided by their count)."""
+    no_cover_penalty: float = -1.0
+    """r_self when the UAV covers nothing."""
+    charge_bonus: float = 2.0
+    """Added to r_charge while charging."""
+    collision_penalty: float = 1.0
+    """p_u subtracted on a collision."""
+    drained_penalty: float = 1.0
+    """Extra punishment per step with an empty battery."""
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Policy network (DESIGN §2). Used by the learning issue."""
+
+    kind: str = "ms_sdrgn"
+    """One of ms_sdrgn, dqn, dgn, maac."""
+    hidden: int = 256
+    """Width of the GAT output and GRU state."""
+    heads: int = 4
+    """Attention heads."""
+    head_dim: int = 64
+    """Width per head."""
+    gat_layers: int = 2
+    """Graph-attention layers (0, 1 or 2)."""
+    multiscale: bool = True
+    """CNN encoders; False = MLP on the flattened window (the -ms ablation)."""
+    recurrent: bool = True
+    """GRU memory; False = Linear+ReLU (the -GRU ablation)."""
+    soft: bool = True
+    """Soft-Q with a learned temperature; False = DQN loss and ε-greedy (-Soft)."""
+    shared_satellite: bool = False
+    """Encode the satellite map once per env instead of once per agent (DESIGN §2.2)."""
+
+
+@dataclass(frozen=True)
+class LearningConfig:
+    """Optimisation (DESIGN §3)."""
+
+    gamma: float = 0.99
+    """Discount."""
+    lr: float = 1e-4
+    """Adam learning rate."""
+    batch_size: int = 256
+    """Joint transitions (one env step, all agents) per update."""
+    updates_per_episode: int = 4
+    """Learner updates per collected episode."""
+    target_update_interval: int = 20
+    """Hard target copy every this many updates."""
+    episodes: int = 50_000
+    """Training length in episodes."""
+    alpha_init: float = 0.1
+    """Initial temperature α."""
+    alpha_lr: float = 1e-4
+    """Temperature Adam learning rate."""
+    target_entropy_fraction: float = 0.3
+    """p_α: target entropy = p_α·log 17."""
+    epsilon_start: float = 0.9
+    """Initial exploration ε."""
+    epsilon_end: float = 0.05
+    """Final ε for the deterministic variants."""
+    epsilon_decay_fraction: float = 0.6
+    """Fraction of training over which ε decays."""
+    seed: int = 0
+    """Training seed."""
+    reward_scale: float = 1.0
+    """Rewards are multiplied by this in the loss (targets keep a CPU-friendly magnitude)."""
+    precision: str = "fp32"
+    """Learner arithmetic: fp32 (the reference) or bf16 (CPU autocast for the networks)."""
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """Replay storage (DESIGN §4.3)."""
+
+    capacity: int = 25_000
+    """Env steps held."""
+    min_size: int = 1_000
+    """Env steps before learning starts."""
+    samples_per_insert: float = 10.0
+    """Rate limiter target."""
+    max_bytes: int = 2 * 1024**3
+    """Byte budget across shards."""
+
+
+@dataclass(frozen=True)
+class ServicesConfig:
+    """Distributed service layout (DESIGN §4)."""
+
+    num_actors: int = 2
+    """Rollout actors."""
+    envs_per_actor: int = 4
+    """Batched envs per actor."""
+    num_shards: int = 2
+    """Replay shards."""
+    metrics_port: int = 9100
+    """Prometheus endpoint port."""
+    grpc_port: int = 50051
+    """gRPC API port."""
+    bind_host: str = "127.0.0.1"
+    """Interface the endpoints bind."""
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Periodic evaluation."""
+
+    episodes: int = 8
+    """Episodes per evaluation."""
+    interval_updates: int = 200
+    """Evaluate every this many learner updates."""
+    seed: int = 12345
+    """Fixed evaluation seed."""
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole tree. ``preset`` records where it came from."""
+
+    preset: str = "paper"
+    env: EnvConfig = field(default_factory=EnvConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    learning: LearningConfig = field(default_factory=LearningConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    services: ServicesConfig = field(default_factory=ServicesConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
