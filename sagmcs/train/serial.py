@@ -102,15 +102,15 @@ def train_serial(cfg: Config, run_dir: str | Path, resume: bool = False,
                                    cfg.eval.episodes, cfg.eval.seed)
         record = {"step": counters.env_steps, "episode": counters.episodes,
                   "updates": counters.updates, "weights_version": counters.weights_version,
-                  "time": time.time(), **{k: summarize(results)[k] for k in METRIC_NAMES}}
+                  "time": time.time(), **summarize(results)}
         counters.evaluations += 1
         run.append_evaluation(record)
         history.append(record)
         return record
 
     stats: dict[str, float] = {}
-    last_save, started, steps_at_start, updates_at_start = time.monotonic(), time.monotonic(), \
-        counters.env_steps, counters.updates
+    started = last_save = time.monotonic()
+    steps_at_start, updates_at_start = counters.env_steps, counters.updates
     next_eval = (counters.updates // cfg.eval.interval_updates + 1) * cfg.eval.interval_updates
     interrupted = False
     try:
@@ -158,7 +158,8 @@ def train_serial(cfg: Config, run_dir: str | Path, resume: bool = False,
                    "train_cfe": float(np.mean(train_metrics["cfe"])),
                    "env_steps_per_s": (counters.env_steps - steps_at_start) / elapsed,
                    "updates_per_s": (counters.updates - updates_at_start) / elapsed,
-                   "eval_cfe": history[-1]["cfe"]["mean"] if history else None, **stats}
+                   "eval_cfe": history[-1]["cfe"]["mean"] if history else None,
+                   "alpha": learner.temperature, **stats}
             run.append_training(row)
             if on_progress is not None:
                 on_progress({**row, "evaluation": latest})
