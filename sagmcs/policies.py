@@ -15,8 +15,8 @@ from sagmcs.env.batched import SagMcsEnv
 from sagmcs.env.physics import NUM_ACTIONS, move
 from sagmcs.env.reward import coverage
 
-#: Candidates the greedy policy considers: hover and the eight half-thrust directions.
-GREEDY_CANDIDATES = np.arange(9)
+#: Moves the greedy policy considers: the eight half-thrust directions (hover only when all collide).
+GREEDY_CANDIDATES = np.arange(1, 9)
 LOW_BATTERY = 0.3
 
 
@@ -35,8 +35,10 @@ class GreedyPolicy(Policy):
     """Each UAV heads for the nearest PoI not covered by another UAV at half thrust (the
     energy-optimal cruise) and returns to the nearest station below 30 % battery.
 
-    Of hover and the eight half-thrust moves it takes the one whose predicted end point is closest
-    to its target without colliding (a one-step look-ahead through the env's own dynamics).
+    Of the eight half-thrust moves it takes the one whose predicted end point is closest to its
+    target without colliding (a one-step look-ahead through the env's own dynamics), so near its
+    target it circles at cruising speed instead of hovering (hovering costs the most energy); it
+    hovers only when every move would collide or it has no target.
     It reads the true world and state: a privileged heuristic, not a partially observing agent."""
 
     def __init__(self, env: SagMcsEnv, seed: int | None = None):
@@ -69,7 +71,7 @@ class GreedyPolicy(Policy):
         end, _, hit = move(cfg, world.obstacle_grid, np.repeat(xy[:, :, None], n, 2),
                            np.repeat(state.uav_v[:, :, None], n, 2), cand)
         score = np.sqrt(((end - target[:, :, None]) ** 2).sum(-1)) + 1e6 * hit
-        best = GREEDY_CANDIDATES[score.argmin(-1)]
+        best = np.where(hit.all(-1), 0, GREEDY_CANDIDATES[score.argmin(-1)])
         return np.where(has_target, best, 0).astype(np.int64)
 
 
