@@ -1,0 +1,295 @@
+"""``sagmcs query``: the command-line client of the gRPC query API.
+
+    python -m services.query status   --target 127.0.0.1:50051 [--json]
+    python -m services.query latest   --target 127.0.0.1:50051
+    python -m services.query history  --target 127.0.0.1:50051 [--since-updates N] [--limit N]
+    python -m services.query watch    --target 127.0.0.1:50051 [--count N] [--include-latest]
+    python -m services.query evaluate --target 127.0.0.1:50051 --episodes 8 [--seed S] [--dropout P]
+
+Common options: ``--json`` (one JSON object; ``watch`` prints one per line), ``--token T`` (or
+``$SAGMCS_TOKEN``), ``--tls`` / ``--tls-ca FILE``, ``--timeout SECONDS``.
+Exit status: 0 done, 1 one line when the server cannot be reached or answers with an error,
+2 one line for bad arguments (also when the server answers INVALID_ARGUMENT).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from typing import Any
+
+import grpc
+
+from services.api import evaluator_pb2 as pb
+from services.api import evaluator_pb2_grpc as pb_grpc
+
+PROG = "sagmcs query"
+METRIC_NAMES = tuple(f.name for f in pb.Metrics.DESCRIPTOR.fields)
+COUNTER_NAMES = tuple(f.name for f in pb.Counters.DESCRIPTOR.fields)
+#: Deadline of an on-demand evaluation when --timeout is not given.
+EVALUATE_TIMEOUT_S = 600.0
+DEFAULT_TIMEOUT_S = 10.0
+
+
+class QueryError(Exception):
+    """A failure reported as one line; ``status`` is the exit status."""
+
+    def __init__(self, message: str, status: int = 1):
+        super().__init__(message)
+        self.status = status
+
+
+class _Parser(argparse.ArgumentParser):
+    """Bad arguments: one line and exit status 2 (no usage block)."""
+
+    def error(self, message: str):
+        raise QueryError(message, status=2)
+
+
+# ------------------------------------------------------------------------------ arguments
+
+def _target(text: str) -> str:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+    return text
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
+    return value
+
+
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if not 0 < value <= 86400:
+        raise argparse.ArgumentTypeError(f"expected seconds in (0, 86400], got {text}")
+    return value
+
+
+def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
+    common = _Parser(add_help=False)
+    common.add_argument("--target", required=True, type=_target, metavar="HOST:PORT",
+                        help="address of the query server")
+    common.add_argument("--json", action="store_true", help="print JSON instead of tables")
+    common.add_argument("--token", default=None,
+                        help="bearer token (default: $SAGMCS_TOKEN, if set)")
+    common.add_argument("--tls", action="store_true", help="use TLS with the system's roots")
+    common.add_argument("--tls-ca", metavar="PEM", help="use TLS, trusting this CA certificate")
+    common.add_argument("--timeout", type=_seconds, metavar="SECONDS",
+                        help=f"deadline of the call (default {DEFAULT_TIMEOUT_S:g}, "
+                             f"{EVALUATE_TIMEOUT_S:g} for evaluate; for watch: of connecting)")
+
+    parser = _Parser(prog=prog, description="Query a running SAG-MCS training service over gRPC.")
+    sub = parser.add_subparsers(dest="query_command", required=True, parser_class=_Parser)
+    sub.add_parser("status", parents=[common], help="counters, versions and components")
+    sub.add_parser("latest", parents=[common], help="the latest evaluation")
+    p = sub.add_parser("history", parents=[common], help="the evaluation history")
+    p.add_argument("--since-updates", type=int, metavar="N",
+                   help="only evaluations made at or after N learner updates")
+    p.add_argument("--limit", type=int, default=0, metavar="N", help="only the N most recent")
+    p = sub.add_parser("watch", parents=[common], help="print evaluations as they arrive")
+    p.add_argument("--count", type=_positive, metavar="N", help="stop after N evaluations")
+    p.add_argument("--include-latest", action="store_true",
+                   help="print the latest existing evaluation first")
+    p = sub.add_parser("evaluate", parents=[common], help="evaluate the current policy now")
+    p.add_argument("--episodes", type=int, default=8, help="episodes to run (default 8)")
+    p.add_argument("--seed", type=int, help="seed (default: the run's eval.seed)")
+    p.add_argument("--dropout", type=float, help="comm dropout in [0, 1] (default: the run's)")
+    return parser
+
+
+# ------------------------------------------------------------------------------ conversions
+
+def _metrics_dict(metrics: pb.Metrics) -> dict[str, dict[str, float]]:
+    return {k: {"mean": getattr(metrics, k).mean, "std": getattr(metrics, k).std}
+            for k in METRIC_NAMES}
+
+
+def evaluation_dict(e: pb.Evaluation) -> dict[str, Any]:
+    """An evaluation in the shape of an ``evaluations.jsonl`` line (plus its index)."""
+    return {"index": e.index, "step": e.step, "episode": e.episode, "updates": e.updates,
+            "weights_version": e.weights_version, "time": e.time, **_metrics_dict(e.metrics)}
+
+
+def status_dict(s: pb.GetStatusResponse) -> dict[str, Any]:
+    return {"counters": {k: getattr(s.counters, k) for k in COUNTER_NAMES},
+            "components": [{"name": c.name, "state": c.state, "pid": c.pid, "restarts": c.restarts}
+                           for c in s.components],
+            "run_dir": s.run_dir, "config_hash": s.config_hash, "time": s.time}
+
+
+def evaluate_dict(r: pb.EvaluateResponse) -> dict[str, Any]:
+    return {"weights_version": r.weights_version, "updates": r.updates, "episodes": r.episodes,
+            "seed": r.seed, "comm_dropout": r.comm_dropout, "seconds": r.seconds,
+            **_metrics_dict(r.metrics)}
+
+
+# ------------------------------------------------------------------------------ output
+
+def _console():
+    from rich.console import Console
+    return Console(width=None if sys.stdout.isatty() else 120)
+
+
+def _fmt(m: dict[str, float]) -> str:
+    return f"{m['mean']:.3f} ± {m['std']:.3f}"
+
+
+def _evaluations_table(title: str, rows: list[dict[str, Any]]):
+    from rich.table import Table
+    table = Table(title=title)
+    for col in ("#", "updates", "version", "env steps"):
+        table.add_column(col, justify="right")
+    for name in METRIC_NAMES:
+        table.add_column(name, justify="right")
+    for r in rows:
+        table.add_row(str(r["index"]), str(r["updates"]), str(r["weights_version"]), str(r["step"]),
+                      *(_fmt(r[k]) for k in METRIC_NAMES))
+    return table
+
+
+def _print_status(d: dict[str, Any]) -> None:
+    from rich.table import Table
+    con = _console()
+    counters = Table(title="training status" + (f" — {d['run_dir']}" if d["run_dir"] else ""))
+    for k in COUNTER_NAMES:
+        counters.add_column(k.replace("_", " "), justify="right")
+    counters.add_row(*(str(d["counters"][k]) for k in COUNTER_NAMES))
+    con.print(counters)
+    if d["components"]:
+        comps = Table(title="components")
+        for col, justify in (("name", "left"), ("state", "left"), ("pid", "right"),
+                             ("restarts", "right")):
+            comps.add_column(col, justify=justify)
+        for c in d["components"]:
+            comps.add_row(c["name"], c["state"], str(c["pid"] or "-"), str(c["restarts"]))
+        con.print(comps)
+
+
+def _print_evaluate(d: dict[str, Any]) -> None:
+    from rich.table import Table
+    table = Table(title=f"evaluation of weights version {d['weights_version']} "
+                        f"({d['episodes']} episodes, seed {d['seed']}, dropout "
+                        f"{d['comm_dropout']:g}, {d['seconds']:.1f} s)")
+    for name in METRIC_NAMES:
+        table.add_column(name, justify="right")
+    table.add_row(*(_fmt(d[k]) for k in METRIC_NAMES))
+    _console().print(table)
+
+
+def _print_json(obj: Any) -> None:
+    print(json.dumps(obj), flush=True)
+
+
+# ------------------------------------------------------------------------------ calls
+
+def _channel(args) -> grpc.Channel:
+    options = [("grpc.enable_retries", 0)]
+    if args.tls or args.tls_ca:
+        try:
+            roots = open(args.tls_ca, "rb").read() if args.tls_ca else None
+        except OSError as exc:
+            raise QueryError(f"--tls-ca: cannot read {args.tls_ca} ({exc.strerror})", status=2)
+        return grpc.secure_channel(args.target, grpc.ssl_channel_credentials(roots), options)
+    return grpc.insecure_channel(args.target, options)
+
+
+def _rpc_error(exc: grpc.RpcError, target: str) -> QueryError:
+    code = exc.code() if hasattr(exc, "code") else grpc.StatusCode.UNKNOWN
+    detail = (exc.details() if hasattr(exc, "details") else "") or ""
+    detail = detail.strip().splitlines()[0] if detail.strip() else code.name
+    if code == grpc.StatusCode.INVALID_ARGUMENT:
+        return QueryError(detail, status=2)
+    if code in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED):
+        return QueryError(f"cannot reach {target} ({code.name.lower()}: {detail})")
+    return QueryError(f"{code.name.lower()}: {detail}")
+
+
+def run(args) -> int:
+    token = args.token if args.token is not None else os.environ.get("SAGMCS_TOKEN") or None
+    metadata = (("authorization", f"Bearer {token}"),) if token else ()
+    cmd = args.query_command
+    timeout = args.timeout or (EVALUATE_TIMEOUT_S if cmd == "evaluate" else DEFAULT_TIMEOUT_S)
+    channel = _channel(args)
+    stub = pb_grpc.EvaluatorStub(channel)
+    call = None
+    try:
+        if cmd == "status":
+            d = status_dict(stub.GetStatus(pb.GetStatusRequest(), timeout=timeout, metadata=metadata))
+            _print_json(d) if args.json else _print_status(d)
+        elif cmd == "latest":
+            d = evaluation_dict(stub.GetLatestEvaluation(pb.GetLatestEvaluationRequest(),
+                                                         timeout=timeout, metadata=metadata))
+            _print_json(d) if args.json else _console().print(
+                _evaluations_table("latest evaluation", [d]))
+        elif cmd == "history":
+            req = pb.ListEvaluationsRequest(limit=args.limit)
+            if args.since_updates is not None:
+                req.since_updates = args.since_updates
+            resp = stub.ListEvaluations(req, timeout=timeout, metadata=metadata)
+            rows = [evaluation_dict(e) for e in resp.evaluations]
+            if args.json:
+                _print_json({"total": resp.total, "evaluations": rows})
+            else:
+                _console().print(_evaluations_table(
+                    f"evaluations ({len(rows)} of {resp.total})", rows))
+        elif cmd == "evaluate":
+            req = pb.EvaluateRequest(episodes=args.episodes)
+            if args.seed is not None:
+                req.seed = args.seed
+            if args.dropout is not None:
+                req.comm_dropout = args.dropout
+            d = evaluate_dict(stub.Evaluate(req, timeout=timeout, metadata=metadata))
+            _print_json(d) if args.json else _print_evaluate(d)
+        elif cmd == "watch":
+            try:
+                grpc.channel_ready_future(channel).result(timeout=timeout)
+            except grpc.FutureTimeoutError:
+                raise QueryError(f"cannot reach {args.target} (no connection within {timeout:g} s)")
+            call = stub.WatchEvaluations(pb.WatchEvaluationsRequest(
+                include_latest=args.include_latest), metadata=metadata)
+            received = 0
+            for e in call:
+                d = evaluation_dict(e)
+                if args.json:
+                    _print_json(d)
+                else:
+                    print(f"#{d['index']} updates {d['updates']} version {d['weights_version']}: "
+                          + ", ".join(f"{k} {_fmt(d[k])}" for k in METRIC_NAMES), flush=True)
+                received += 1
+                if args.count is not None and received >= args.count:
+                    break
+        return 0
+    except grpc.RpcError as exc:
+        raise _rpc_error(exc, args.target) from None
+    finally:
+        if call is not None:
+            call.cancel()
+        channel.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``sagmcs query …`` (``argv`` without the leading "query")."""
+    try:
+        args = build_parser().parse_args(argv)
+        return run(args)
+    except QueryError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return exc.status
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,135 @@
+"""The Prometheus exporter: a real HTTP scrape on 127.0.0.1, parsed by prometheus_client's parser
+(and checked by ``promtool check metrics`` where promtool is installed)."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import urllib.request
+
+import pytest
+from prometheus_client import REGISTRY
+from prometheus_client.parser import text_string_to_metric_families
+
+from sagmcs.train.rundir import read_jsonl
+from services.metrics import METRIC_FAMILIES, POLICY_LAG_BUCKETS, MetricsExporter
+
+REQUIRED = {  # DESIGN §4.4, name as exposed → type
+    "sagmcs_eval_cfe": "gauge", "sagmcs_eval_coverage": "gauge", "sagmcs_eval_fairness": "gauge",
+    "sagmcs_eval_energy": "gauge", "sagmcs_eval_episode_reward": "gauge",
+    "sagmcs_env_steps_total": "counter", "sagmcs_episodes_total": "counter",
+    "sagmcs_learner_updates_total": "counter", "sagmcs_learner_loss": "gauge",
+    "sagmcs_learner_alpha": "gauge", "sagmcs_policy_entropy": "gauge",
+    "sagmcs_replay_size": "gauge", "sagmcs_weights_version": "gauge",
+    "sagmcs_policy_lag": "histogram", "sagmcs_actor_restarts_total": "counter",
+}
+
+
+def scrape(port: int) -> str:
+    with urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=10) as resp:
+        assert resp.status == 200
+        return resp.read().decode()
+
+
+def families(text: str) -> dict:
+    """name as exposed (counters with _total) → parsed family; prometheus_client's companion
+    ``*_created`` timestamps of counters and histograms are left out."""
+    out = {}
+    for fam in text_string_to_metric_families(text):
+        if fam.name.endswith("_created") and fam.type == "gauge":
+            continue
+        out[fam.name + "_total" if fam.type == "counter" else fam.name] = fam
+    return out
+
+
+def samples(fam) -> dict:
+    return {(s.name, tuple(sorted(s.labels.items()))): s.value for s in fam.samples}
+
+
+@pytest.fixture
+def exporter():
+    exp = MetricsExporter()
+    yield exp
+    exp.stop_http()
+
+
+def test_scrape_has_every_metric_with_its_type(exporter, trained_run):
+    path, result = trained_run
+    for row in read_jsonl(path / "training.jsonl"):
+        exporter.update_from_training(row)
+    exporter.update_from_training({"weights_version": result.counters.weights_version,
+                                   "replay_size": {"0": 40, "1": 38}, "policy_lag": [0, 1, 3, 3, 900],
+                                   "actor_restarts": 2})
+    latest = read_jsonl(path / "evaluations.jsonl")[-1]
+    exporter.update_from_evaluation(latest)
+    port = exporter.start_http()
+    fams = families(scrape(port))
+    assert {name: fam.type for name, fam in fams.items()} == REQUIRED == METRIC_FAMILIES
+    assert all(fam.documentation for fam in fams.values())
+
+    def value(name, **labels):
+        key = (name, tuple(sorted(labels.items())))
+        return samples(fams[name if name in fams else name.rsplit("_", 1)[0]])[key]
+
+    assert value("sagmcs_eval_cfe") == latest["cfe"]["mean"]
+    assert value("sagmcs_eval_episode_reward") == latest["reward"]["mean"]
+    assert value("sagmcs_eval_energy") == latest["energy"]["mean"]
+    assert value("sagmcs_env_steps_total") == result.counters.env_steps
+    assert value("sagmcs_episodes_total") == result.counters.episodes
+    assert value("sagmcs_learner_updates_total") == result.counters.updates
+    assert value("sagmcs_actor_restarts_total") == 2
+    assert value("sagmcs_weights_version") == result.counters.weights_version
+    last = read_jsonl(path / "training.jsonl")[-1]
+    assert value("sagmcs_learner_loss") == last["loss"]
+    assert value("sagmcs_learner_alpha") == last["alpha"]
+    assert value("sagmcs_policy_entropy") == last["entropy"]
+    assert value("sagmcs_replay_size", shard="0") == 40
+    assert value("sagmcs_replay_size", shard="1") == 38
+    lag = samples(fams["sagmcs_policy_lag"])
+    assert lag[("sagmcs_policy_lag_count", ())] == 5 and lag[("sagmcs_policy_lag_sum", ())] == 907
+    assert lag[("sagmcs_policy_lag_bucket", (("le", "1.0"),))] == 2
+    assert lag[("sagmcs_policy_lag_bucket", (("le", "4.0"),))] == 4
+    assert lag[("sagmcs_policy_lag_bucket", (("le", "+Inf"),))] == 5
+    assert len([k for k in lag if k[0] == "sagmcs_policy_lag_bucket"]) == len(POLICY_LAG_BUCKETS) + 1
+
+
+def test_counters_follow_totals(exporter):
+    port = exporter.start_http()
+    exporter.update_from_training({"env_steps": 100, "episode": 10, "updates": 5})
+    exporter.update_from_training({"env_steps": 100, "episode": 10, "updates": 5})   # no change
+    exporter.update_from_training({"env_steps": 50})                                 # backwards
+    exporter.update_from_training({"env_steps": 160, "updates": float("nan"), "loss": "x"})
+    fams = families(scrape(port))
+    assert samples(fams["sagmcs_env_steps_total"])[("sagmcs_env_steps_total", ())] == 160
+    assert samples(fams["sagmcs_episodes_total"])[("sagmcs_episodes_total", ())] == 10
+    assert samples(fams["sagmcs_learner_updates_total"])[("sagmcs_learner_updates_total", ())] == 5
+
+
+def test_own_registry_and_loopback(exporter):
+    other = MetricsExporter()           # a second exporter in the same process does not clash
+    other.update_from_evaluation({"cfe": 0.5})
+    assert b"sagmcs_eval_cfe 0.5" in other.render()
+    assert not [m for m in REGISTRY.collect() if m.name.startswith("sagmcs_")]
+    port = exporter.start_http()
+    assert "sagmcs_eval_cfe 0.0" in scrape(port)
+    with pytest.raises(RuntimeError, match="already running"):
+        exporter.start_http()
+    exporter.stop_http()
+    with pytest.raises(OSError):
+        scrape(port)
+
+
+@pytest.mark.skipif(shutil.which("promtool") is None,
+                    reason="promtool is not installed (apt-get install prometheus provides it)")
+def test_promtool_check_metrics(exporter):
+    exporter.update_from_training({"env_steps": 10, "episodes": 1, "updates": 2, "loss": 0.1,
+                                   "alpha": 0.2, "entropy": 1.5, "weights_version": 2,
+                                   "replay_size": {"0": 5, "1": 6}, "policy_lag": [0, 2],
+                                   "actor_restarts": 1})
+    exporter.update_from_evaluation({m: {"mean": 0.5, "std": 0.1}
+                                     for m in ("reward", "cfe", "coverage", "fairness", "energy")})
+    text = scrape(exporter.start_http())
+    proc = subprocess.run(["promtool", "check", "metrics"], input=text, capture_output=True,
+                          text=True, timeout=30)
+    assert proc.returncode == 0 and not proc.stdout.strip() and not proc.stderr.strip(), \
+        proc.stdout + proc.stderr

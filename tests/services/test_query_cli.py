@@ -1,0 +1,152 @@
+"""``python -m services.query``: the client in a subprocess against a real server on 127.0.0.1."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from sagmcs.train.rundir import read_jsonl
+from services.grpc_server import METRIC_NAMES, RunDirSource, serve
+
+ROOT = Path(__file__).resolve().parents[2]
+ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+ENV.pop("SAGMCS_TOKEN", None)
+
+
+def query(*argv, timeout=60):
+    started = time.monotonic()
+    proc = subprocess.run([sys.executable, "-m", "services.query", *map(str, argv)], cwd=ROOT,
+                          env=ENV, capture_output=True, text=True, timeout=timeout)
+    proc.seconds = time.monotonic() - started
+    return proc
+
+
+def one_line_error(proc, status: int, *words: str) -> str:
+    assert proc.returncode == status, (proc.returncode, proc.stdout, proc.stderr)
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("sagmcs query: error: "), proc.stderr
+    for word in words:
+        assert word in lines[0], lines[0]
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def server(trained_run):
+    token = "cli-token"
+    srv, port = serve(RunDirSource(trained_run[0]), poll_interval=0.05)
+    guarded, guarded_port = serve(RunDirSource(trained_run[0]), token=token)
+    yield f"127.0.0.1:{port}", f"127.0.0.1:{guarded_port}", token
+    srv.stop(None).wait(5)
+    guarded.stop(None).wait(5)
+
+
+def test_status_and_latest_json(server, trained_run):
+    target = server[0]
+    path, result = trained_run
+    proc = query("status", "--target", target, "--json")
+    assert proc.returncode == 0, proc.stderr
+    status = json.loads(proc.stdout)
+    assert status["counters"] == {"env_steps": result.counters.env_steps,
+                                  "episodes": result.counters.episodes,
+                                  "updates": result.counters.updates,
+                                  "weights_version": result.counters.weights_version,
+                                  "evaluations": result.counters.evaluations}
+    assert status["components"][0]["name"] == "evaluator" and status["components"][0]["pid"] > 0
+
+    proc = query("latest", "--target", target, "--json")
+    assert proc.returncode == 0, proc.stderr
+    latest, expected = json.loads(proc.stdout), read_jsonl(path / "evaluations.jsonl")[-1]
+    for key in ("step", "episode", "updates", "weights_version", *METRIC_NAMES):
+        assert latest[key] == expected[key], key
+
+
+def test_history_json_with_filters(server, trained_run):
+    rows = read_jsonl(trained_run[0] / "evaluations.jsonl")
+    proc = query("history", "--target", server[0], "--json")
+    assert proc.returncode == 0, proc.stderr
+    history = json.loads(proc.stdout)
+    assert history["total"] == len(rows)
+    assert [e["updates"] for e in history["evaluations"]] == [r["updates"] for r in rows]
+    proc = query("history", "--target", server[0], "--json", "--limit", 1)
+    assert [e["index"] for e in json.loads(proc.stdout)["evaluations"]] == [len(rows) - 1]
+    proc = query("history", "--target", server[0], "--json", "--since-updates", rows[-1]["updates"])
+    assert [e["updates"] for e in json.loads(proc.stdout)["evaluations"]] == [rows[-1]["updates"]]
+
+
+def test_watch_json_count(server):
+    proc = query("watch", "--target", server[0], "--json", "--include-latest", "--count", 1)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    assert len(lines) == 1 and json.loads(lines[0])["index"] >= 1
+
+
+def test_evaluate_json(server, trained_run):
+    proc = query("evaluate", "--target", server[0], "--json", "--episodes", 2, "--seed", 3,
+                 "--dropout", 0.25)
+    assert proc.returncode == 0, proc.stderr
+    answer = json.loads(proc.stdout)
+    assert (answer["episodes"], answer["seed"], answer["comm_dropout"]) == (2, 3, 0.25)
+    assert answer["weights_version"] == trained_run[1].counters.weights_version
+    assert set(answer["cfe"]) == {"mean", "std"}
+
+
+def test_tables(server):
+    for argv, words in ((["status"], ["training status", "env steps", "evaluator"]),
+                        (["latest"], ["latest evaluation", "cfe"]),
+                        (["history"], ["evaluations (", "coverage"]),
+                        (["evaluate", "--episodes", 1], ["evaluation of weights version", "±"])):
+        proc = query(*argv, "--target", server[0])
+        assert proc.returncode == 0, proc.stderr
+        for word in words:
+            assert word in proc.stdout, (argv, proc.stdout)
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["--episodes", 0], "episodes"), (["--episodes", 1000], "episodes"),
+    (["--episodes", 1, "--seed", -1], "seed"), (["--episodes", 1, "--dropout", 2], "comm_dropout"),
+])
+def test_invalid_argument_from_the_server_exits_2(server, argv, field):
+    one_line_error(query("evaluate", "--target", server[0], *argv), 2, field)
+
+
+def test_bad_arguments_exit_2_with_one_line(server):
+    one_line_error(query("status", "--target", "no-port-here"), 2, "HOST:PORT")
+    one_line_error(query("status"), 2, "--target")
+    one_line_error(query("bogus", "--target", server[0]), 2, "bogus")
+    one_line_error(query("evaluate", "--target", server[0], "--episodes", "many"), 2, "many")
+    one_line_error(query("watch", "--target", server[0], "--count", 0), 2, "--count")
+    one_line_error(query("history", "--target", server[0], "--limit", -1), 2, "limit")
+
+
+def test_unreachable_server_exits_1_within_the_deadline(free_port):
+    target = f"127.0.0.1:{free_port()}"
+    for command in ("status", "watch"):
+        proc = query(command, "--target", target, "--timeout", 2)
+        one_line_error(proc, 1, "cannot reach", target)
+        assert proc.seconds < 20
+
+
+def test_token(server):
+    _, guarded, token = server
+    one_line_error(query("status", "--target", guarded), 1, "unauthenticated")
+    one_line_error(query("status", "--target", guarded, "--token", "wrong"), 1, "unauthenticated")
+    assert query("status", "--target", guarded, "--token", token, "--json").returncode == 0
+    env = {**ENV, "SAGMCS_TOKEN": token}
+    proc = subprocess.run([sys.executable, "-m", "services.query", "latest", "--target", guarded,
+                           "--json"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_the_client_does_not_import_torch():
+    code = ("import sys, services.query; "
+            "bad = [m for m in ('torch', 'sagmcs', 'ray') if m in sys.modules]; "
+            "print(bad); assert not bad")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=ENV, capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
