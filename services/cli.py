@@ -2,6 +2,7 @@
 that need gRPC, which the ``sagmcs`` package itself never imports.
 
     sagmcs query status --target 127.0.0.1:50051      # → services.query
+    sagmcs serve --run-dir runs/tiny                  # → services.serve_run
     sagmcs env rollout --preset paper                 # → sagmcs.cli
 """
 
@@ -14,6 +15,9 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] == "query":
         from services.query import main as query_main
         return query_main(argv[1:])
+    if argv and argv[0] == "serve":
+        from services.serve_run import main as serve_main
+        return serve_main(argv[1:])
     from sagmcs.cli import main as sagmcs_main
     return sagmcs_main(argv)
 

@@ -13,8 +13,8 @@ from sagmcs.config import ConfigError
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="sagmcs", description="SAG-MCS simulator and ms-SDRGN training",
-        epilog="service commands (installed console script): sagmcs query "
-               "status|latest|history|watch|evaluate --target HOST:PORT")
+        epilog="service commands (installed console script): sagmcs serve --run-dir D; "
+               "sagmcs query status|latest|history|watch|evaluate --target HOST:PORT")
     sub = parser.add_subparsers(dest="command", required=True)
 
     env = sub.add_parser("env", help="run the environment").add_subparsers(dest="env_command",

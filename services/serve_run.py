@@ -1,0 +1,69 @@
+"""``sagmcs serve``: expose a run directory (a serial run, live or finished) over gRPC and on a
+Prometheus endpoint. The Ray evaluator will use the same server and exporter.
+
+    sagmcs serve --run-dir runs/tiny --grpc-port 50051 --metrics-port 9100
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import threading
+
+from services.grpc_server import RunDirSource, serve
+from services.metrics import MetricsExporter
+
+
+def refresh_metrics(exporter: MetricsExporter, source: RunDirSource) -> None:
+    """Latest evaluation and training counters of the run into the exporter."""
+    from sagmcs.train.rundir import read_jsonl
+    history = source.history()
+    if history:
+        exporter.update_from_evaluation(history[-1])
+    rows = read_jsonl(source.run.training_file)
+    if rows:
+        exporter.update_from_training({**rows[-1], "weights_version": rows[-1].get("updates")})
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="sagmcs serve", description=__doc__.splitlines()[0])
+    parser.add_argument("--run-dir", required=True)
+    parser.add_argument("--host", default="127.0.0.1", help="interface to bind (default loopback)")
+    parser.add_argument("--grpc-port", type=int, default=50051)
+    parser.add_argument("--metrics-port", type=int, default=9100)
+    parser.add_argument("--token", default=os.environ.get("SAGMCS_TOKEN"),
+                        help="require this bearer token (default $SAGMCS_TOKEN)")
+    parser.add_argument("--refresh", type=float, default=2.0, help="seconds between metric updates")
+    args = parser.parse_args(argv)
+    if not os.path.isfile(os.path.join(args.run_dir, "config.json")):
+        print(f"sagmcs serve: error: --run-dir: {args.run_dir} holds no run (no config.json)",
+              file=sys.stderr)
+        return 2
+    for name in ("grpc_port", "metrics_port"):
+        if not 0 <= getattr(args, name) <= 65535:
+            print(f"sagmcs serve: error: --{name.replace('_', '-')}: must be a port in [0, 65535]",
+                  file=sys.stderr)
+            return 2
+    source = RunDirSource(args.run_dir)
+    exporter = MetricsExporter()
+    try:
+        server, grpc_port = serve(source, host=args.host, port=args.grpc_port, token=args.token)
+        metrics_port = exporter.start_http(host=args.host, port=args.metrics_port)
+    except OSError as exc:
+        print(f"sagmcs serve: error: cannot bind: {exc}", file=sys.stderr)
+        return 2
+    print(f"serving {args.run_dir}: gRPC {args.host}:{grpc_port}, "
+          f"metrics http://{args.host}:{metrics_port}/metrics", flush=True)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        while not stop.is_set():
+            refresh_metrics(exporter, source)
+            stop.wait(args.refresh)
+    except KeyboardInterrupt:
+        pass
+    server.stop(1.0)
+    exporter.stop_http()
+    return 0
