@@ -12,7 +12,8 @@ import signal
 import sys
 import threading
 
-from services.grpc_server import RunDirSource, serve
+from services.grpc_server import serve
+from services.run_source import RunDirSource
 from services.metrics import MetricsExporter
 
 
