@@ -3,6 +3,8 @@ that need gRPC, which the ``sagmcs`` package itself never imports.
 
     sagmcs query status --target 127.0.0.1:50051      # → services.query
     sagmcs serve --run-dir runs/tiny                  # → services.serve_run
+    sagmcs train --preset tiny                        # → services.launcher (Ray)
+    sagmcs train --serial --preset tiny               # → sagmcs.cli
     sagmcs env rollout --preset paper                 # → sagmcs.cli
 """
 
@@ -18,6 +20,9 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] == "serve":
         from services.serve_run import main as serve_main
         return serve_main(argv[1:])
+    if argv and argv[0] == "train" and "--serial" not in argv[1:]:
+        from services.launcher import main as train_main
+        return train_main(argv[1:])
     from sagmcs.cli import main as sagmcs_main
     return sagmcs_main(argv)
 
