@@ -106,6 +106,8 @@ def train_serial(cfg: Config, run_dir: str | Path, resume: bool = False,
         counters.evaluations += 1
         run.append_evaluation(record)
         history.append(record)
+        if record["cfe"]["mean"] >= max(h["cfe"]["mean"] for h in history):
+            save("best.pt")  # the best-evaluated policy so far, next to latest.pt
         return record
 
     stats: dict[str, float] = {}

@@ -30,6 +30,9 @@ def test_run_directory_contents(tmp_path):
         assert key in evals[-1]
     assert set(evals[-1]["cfe"]) == {"mean", "std"}
     assert (run / "checkpoints" / "latest.pt").is_file()
+    best = max(evals, key=lambda e: e["cfe"]["mean"])
+    _, payload = ckpt.load_checkpoint(run / "checkpoints" / "best.pt")
+    assert payload["counters"]["updates"] == best["updates"]
     assert result.counters.episodes == 4 and result.counters.env_steps == 40
     assert result.final is not None and result.final["cfe"]["mean"] >= 0
     assert not list(run.rglob("*.tmp"))
