@@ -1,0 +1,39 @@
+"""The evaluator actor: evaluates the latest published weights on the run's fixed seeds with
+``sagmcs.train.serial.evaluate_network`` (all the maths stays in sagmcs)."""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import ray
+
+from sagmcs.env.metrics import summarize
+from sagmcs.train.serial import evaluate_network
+from services.rollout import fetch_weights
+
+
+@ray.remote(num_cpus=0.25, max_restarts=3, max_task_retries=0)
+class EvaluatorActor:
+    def __init__(self, cfg, store):
+        import torch
+        torch.set_num_threads(1)
+        self.cfg, self.store = cfg, store
+        self.version, self.alpha, self.weights = -1, None, None
+
+    def pid(self) -> int:
+        return os.getpid()
+
+    def evaluate(self, episodes: int, seed: int, dropout: float | None = None) -> dict[str, Any] | None:
+        """{"weights_version", "summary"} of the latest weights, or None before any publication."""
+        found = fetch_weights(self.store, self.version)
+        if found is not None:
+            self.version, self.alpha, self.weights = found
+        if self.weights is None:
+            return None
+        results = evaluate_network(self.cfg, self.weights, self.alpha, int(episodes), int(seed),
+                                   dropout=dropout)
+        return {"weights_version": self.version, "summary": summarize(results), "pid": os.getpid()}
+
+
+__all__ = ["EvaluatorActor"]

@@ -1,0 +1,181 @@
+"""The learner actor (DESIGN §4.1): owns ``sagmcs.learning.make_learner(cfg)``; samples from all
+replay shards in parallel (one call per shard, the batch split across them), prefetches the next
+batch while it trains, publishes weights every K updates (one ``ray.put`` per version, the ref
+handed to the :class:`~services.rollout.WeightsStore`), and writes checkpoints in the serial
+trainer's format (``sagmcs.train.checkpoint``), counters included.
+
+The weights version is the number of updates the weights have seen, as in the serial trainer.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import ray
+
+from sagmcs.learning.learner import make_learner
+from sagmcs.train import checkpoint as ckpt
+
+#: Seconds a shard that failed to answer (empty, rate limited, dead) is left out of the split.
+SKIP_SECONDS = 1.0
+
+
+def split(total: int, parts: int) -> list[int]:
+    base, extra = divmod(int(total), int(parts))
+    return [base + (1 if i < extra else 0) for i in range(parts)]
+
+
+def concat_batches(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    """One batch from shard batches (nested dicts of arrays; None stays None)."""
+    if len(parts) == 1:
+        return parts[0]
+    out = {}
+    for key, first in parts[0].items():
+        if first is None:
+            out[key] = None
+        elif isinstance(first, dict):
+            out[key] = concat_batches([p[key] for p in parts])
+        else:
+            out[key] = np.concatenate([p[key] for p in parts], axis=0)
+    return out
+
+
+@ray.remote(num_cpus=0.5, max_restarts=0)
+class LearnerActor:
+    def __init__(self, cfg, run_dir: str, store, shards: list, publish_every: int = 8,
+                 resume: bool = False, sample_timeout: float = 0.5):
+        import torch
+        torch.set_num_threads(1)
+        self.cfg = cfg
+        self.checkpoints = Path(run_dir) / "checkpoints"
+        self.store, self.shards = store, list(shards)
+        self.publish_every = max(1, int(publish_every))
+        self.sample_timeout = float(sample_timeout)
+        ln = cfg.learning
+        torch.manual_seed(ln.seed)
+        self.rng = np.random.default_rng(ln.seed)
+        self.learner = make_learner(cfg)
+        self.counters: dict[str, int] = {}
+        latest = ckpt.latest_checkpoint(run_dir) if resume else None
+        if latest is not None:
+            _, payload = ckpt.load_checkpoint(latest, expect=cfg)
+            self.learner.load_state_dict(payload["learner"])
+            self.counters = dict(payload["counters"])
+            self.rng.bit_generator.state = payload["rng"]["numpy"]
+            torch.set_rng_state(payload["rng"]["torch"])
+        self.updates = int(self.counters.get("updates", 0))
+        self.version = -1
+        self.skip_until = [0.0] * len(self.shards)
+        self.next = None              # prefetched sample calls
+        self.stats: dict[str, float] = {}
+        self.sample_failures = 0
+        self.publish()
+
+    # ------------------------------------------------------------------ plumbing
+    def pid(self) -> int:
+        return os.getpid()
+
+    def resumed_counters(self) -> dict[str, int]:
+        return dict(self.counters)
+
+    def set_shards(self, shards: list) -> None:
+        self.shards = list(shards)
+        self.skip_until = [0.0] * len(self.shards)
+        self.next = None
+
+    def publish(self) -> int:
+        """One ``ray.put`` of the current policy weights, handed to the store (ref in a list)."""
+        if self.version == self.updates:
+            return self.version
+        # (a put made while the store was down is simply dropped: one put per published version)
+        ref = ray.put(self.learner.policy_weights())
+        try:
+            ray.get(self.store.set.remote([ref], self.updates, self.learner.temperature),
+                    timeout=30)
+        except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError):
+            return self.version      # the store is restarting: publish again next time
+        self.version = self.updates
+        return self.version
+
+    def _issue(self, total: int, exclude=()) -> list[tuple[int, int, Any]]:
+        now = time.monotonic()
+        active = [i for i in range(len(self.shards))
+                  if now >= self.skip_until[i] and i not in exclude]
+        if not active:
+            active = [i for i in range(len(self.shards)) if i not in exclude] or list(range(len(self.shards)))
+        return [(i, n, self.shards[i].sample.remote(n, self.sample_timeout))
+                for i, n in zip(active, split(total, len(active))) if n > 0]
+
+    def _collect(self, calls) -> dict[str, Any] | None:
+        parts, missing, good = [], 0, []
+        for i, n, ref in calls:
+            try:
+                part = ray.get(ref, timeout=self.sample_timeout + 30.0)
+            except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError):
+                part = None
+            if part is None:
+                missing += n
+                self.skip_until[i] = time.monotonic() + SKIP_SECONDS
+            else:
+                parts.append(part)
+                good.append(i)
+        if missing and good:      # a second round on the shards that answered
+            bad = [i for i in range(len(self.shards)) if i not in good]
+            for i, n, ref in self._issue(missing, exclude=bad):
+                try:
+                    part = ray.get(ref, timeout=self.sample_timeout + 30.0)
+                except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError):
+                    part = None
+                if part is None:
+                    self.skip_until[i] = time.monotonic() + SKIP_SECONDS
+                else:
+                    parts.append(part)
+                    missing -= n
+        if missing:
+            self.sample_failures += 1
+            return None
+        return concat_batches(parts)
+
+    # ------------------------------------------------------------------ training
+    def train(self, max_updates: int, max_seconds: float = 2.0) -> dict[str, Any]:
+        """Up to ``max_updates`` updates (fewer when the shards make it wait, or after
+        ``max_seconds``). The next batch's sample calls are issued before each update runs."""
+        started = time.monotonic()
+        batch_size = self.cfg.learning.batch_size
+        done, lags = 0, []
+        while done < max_updates and time.monotonic() - started < max_seconds:
+            calls = self.next if self.next is not None else self._issue(batch_size)
+            self.next = None
+            batch = self._collect(calls)
+            self.next = self._issue(batch_size)          # prefetch while this batch trains
+            if batch is None:
+                break
+            self.stats = self.learner.update(batch)
+            self.updates += 1
+            done += 1
+            if len(lags) < 256:
+                lags.extend((self.version - np.asarray(batch["weights_version"])).clip(0)[:8].tolist())
+            if self.updates % self.publish_every == 0:
+                self.publish()
+        return {"pid": os.getpid(), "done": done, "updates": self.updates,
+                "weights_version": self.version, "stats": dict(self.stats),
+                "alpha": self.learner.temperature, "policy_lag": lags,
+                "sample_failures": self.sample_failures, "seconds": time.monotonic() - started}
+
+    def checkpoint(self, counters: dict[str, int], name: str = "latest.pt") -> dict[str, int]:
+        """Writes ``checkpoints/<name>``; returns the counters written (the learner's own updates
+        and weights version with the driver's episodes, env steps and evaluations)."""
+        import torch
+        counters = {**counters, "updates": self.updates, "weights_version": self.version}
+        state = self.rng.bit_generator.state
+        ckpt.save_checkpoint(self.checkpoints / name, self.cfg, self.learner.state_dict(),
+                             counters, {"numpy": state, "actor": state,
+                                        "torch": torch.get_rng_state()})
+        return counters
+
+
+__all__ = ["LearnerActor", "concat_batches", "split"]

@@ -1,0 +1,135 @@
+"""A replay shard: :class:`sagmcs.replay.CompactReplay` behind a Ray actor, with a Reverb-style
+rate limiter (DESIGN §4.1).
+
+Rate limiter (Reverb's ``SampleToInsertRatio``), counted in transitions (env steps):
+
+- sampling waits until the shard holds ``min_size`` steps (and at least the batch);
+- with ``credit = (inserted - min_size) * samples_per_insert + error_buffer - sampled``,
+  a sample of ``n`` transitions waits while ``credit < n`` (inserts lag), and an insert waits while
+  ``credit > 2 * error_buffer`` (samples lag);
+- every wait is bounded by a timeout: the call then returns ``None`` (sample) or ``False`` (insert)
+  and the caller retries later, so nothing deadlocks on a small machine.
+
+The actor is an asyncio actor: a waiting insert never blocks a sample (or ``stats()``) and vice
+versa. Sampling itself (rendering observations) runs in the event loop, one call at a time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import time
+from typing import Any
+
+import numpy as np
+import ray
+
+from sagmcs.replay import CompactReplay
+
+
+def shard_capacity(cfg, num_shards: int, hidden_size: int) -> int:
+    """Env steps one shard holds: ``replay.capacity / S``, lowered so that the shard's arrays fit
+    ``replay.max_bytes / S``."""
+    steps = max(cfg.env.episode_length, cfg.replay.capacity // num_shards)
+    probe = CompactReplay(cfg.env, steps, hidden_size)      # np.empty: nothing is touched
+    budget = cfg.replay.max_bytes / num_shards
+    if probe.nbytes() > budget:
+        steps = max(cfg.env.episode_length, int(steps * budget / probe.nbytes()))
+    return int(steps)
+
+
+class RateLimiter:
+    """The samples-per-insert bookkeeping (no waiting here; see :class:`ReplayShard`)."""
+
+    def __init__(self, min_size: int, samples_per_insert: float, error_buffer: float):
+        if samples_per_insert <= 0:
+            raise ValueError(f"samples_per_insert: expected a number > 0, got {samples_per_insert}")
+        self.min_size = int(min_size)
+        self.spi = float(samples_per_insert)
+        self.error_buffer = float(error_buffer)
+        self.inserted = 0
+        self.sampled = 0
+
+    def credit(self) -> float:
+        return (self.inserted - self.min_size) * self.spi + self.error_buffer - self.sampled
+
+    def can_insert(self) -> bool:
+        return self.inserted < self.min_size or self.credit() <= 2 * self.error_buffer
+
+    def can_sample(self, size: int, n: int) -> bool:
+        return size >= max(self.min_size, n) and self.credit() >= n
+
+
+@ray.remote(num_cpus=0.1, max_restarts=3, max_task_retries=0)
+class ReplayShard:
+    """One shard. ``insert(episodes)`` → True, or False when it timed out waiting for the
+    learner; ``sample(n)`` → a rendered batch (see ``CompactReplay.sample``) or None when it timed
+    out waiting for inserts; ``stats()`` → size, inserts, samples, pid, …"""
+
+    def __init__(self, cfg, index: int, capacity_steps: int, hidden_size: int, min_size: int,
+                 samples_per_insert: float, error_buffer: float, seed: int = 0):
+        import torch
+        torch.set_num_threads(1)
+        self.index = int(index)
+        self.replay = CompactReplay(cfg.env, capacity_steps, hidden_size,
+                                    seed=int(np.random.SeedSequence([seed, index, 7]).generate_state(1)[0]))
+        self.limiter = RateLimiter(min(min_size, capacity_steps), samples_per_insert, error_buffer)
+        self.cond = None                # created lazily inside the actor's event loop
+        self.inserts = self.samples = self.insert_timeouts = self.sample_timeouts = 0
+        self.episodes = 0
+        self.started = time.time()
+
+    def _condition(self) -> asyncio.Condition:
+        if self.cond is None:
+            self.cond = asyncio.Condition()
+        return self.cond
+
+    async def _wait(self, predicate, timeout: float) -> bool:
+        cond = self._condition()
+        try:
+            await asyncio.wait_for(cond.wait_for(predicate), timeout=max(0.0, timeout))
+            return True
+        except asyncio.TimeoutError:
+            return False
+
+    async def insert(self, episodes: list, timeout: float = 5.0) -> bool:
+        cond = self._condition()
+        async with cond:
+            if not await self._wait(self.limiter.can_insert, timeout):
+                self.insert_timeouts += 1
+                return False
+            for episode in episodes:
+                self.replay.add(episode)
+                self.limiter.inserted += int(episode.num_steps)
+            self.inserts += 1
+            self.episodes += len(episodes)
+            cond.notify_all()
+        return True
+
+    async def sample(self, batch_size: int, timeout: float = 1.0) -> dict[str, Any] | None:
+        cond = self._condition()
+        async with cond:
+            ok = await self._wait(lambda: self.limiter.can_sample(len(self.replay), batch_size),
+                                  timeout)
+            if not ok:
+                self.sample_timeouts += 1
+                return None
+            batch = self.replay.sample(int(batch_size))
+            self.limiter.sampled += int(batch_size)
+            self.samples += 1
+            cond.notify_all()
+        return batch
+
+    async def stats(self) -> dict[str, Any]:
+        return {"index": self.index, "pid": os.getpid(), "size": len(self.replay),
+                "episodes": self.replay.num_episodes, "inserts": self.inserts,
+                "samples": self.samples, "inserted_steps": self.limiter.inserted,
+                "sampled_transitions": self.limiter.sampled, "insert_timeouts": self.insert_timeouts,
+                "sample_timeouts": self.sample_timeouts, "nbytes": self.replay.nbytes(),
+                "started": self.started}
+
+    async def pid(self) -> int:
+        return os.getpid()
+
+
+__all__ = ["ReplayShard", "RateLimiter", "shard_capacity"]

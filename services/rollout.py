@@ -1,0 +1,151 @@
+"""Rollout actors and the weights store (DESIGN §4.1).
+
+:class:`WeightsStore` holds the latest published weights as an ObjectRef (the learner makes one
+``ray.put`` per version and hands the ref over inside a list, so Ray does not resolve it), with its
+version and α. :class:`RolloutActor` runs E batched envs and a :class:`NetworkActor`; each
+``run()`` call checks the version, pulls new weights when it moved, plays one batch of whole
+episodes, stamps them with the version and sends them to its replay shard in one call.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Any
+
+import numpy as np
+import ray
+
+from sagmcs.env.batched import SagMcsEnv
+from sagmcs.learning.actor import NetworkActor
+from sagmcs.models import build_model
+from sagmcs.replay import EpisodeCollector
+
+
+@ray.remote(num_cpus=0.01, max_restarts=-1)
+class WeightsStore:
+    def __init__(self):
+        self.version = -1
+        self.alpha = None
+        self.ref = None
+
+    def set(self, ref_list: list, version: int, alpha: float) -> None:
+        self.ref, self.version, self.alpha = ref_list[0], int(version), float(alpha)
+
+    def latest(self, known_version: int = -2) -> tuple[int, float, list] | None:
+        """(version, alpha, [ref]) when the version differs from ``known_version``, else None."""
+        if self.ref is None or self.version == known_version:
+            return None
+        return self.version, self.alpha, [self.ref]
+
+    def get_version(self) -> int:
+        return self.version
+
+
+def fetch_weights(store, known_version: int, timeout: float = 30.0):
+    """(version, alpha, weights) from the store, or None when unchanged, nothing published yet or
+    the store cannot answer now."""
+    try:
+        found = ray.get(store.latest.remote(known_version), timeout=timeout)
+        if found is None:
+            return None
+        version, alpha, (ref,) = found
+        return version, alpha, ray.get(ref, timeout=timeout)
+    except (ray.exceptions.RayActorError, ray.exceptions.ObjectLostError,
+            ray.exceptions.GetTimeoutError):
+        # the store is restarting, or the learner that owned the weights died: keep acting with
+        # the weights held, ask again next batch
+        return None
+
+
+@ray.remote(num_cpus=0.25, max_restarts=3, max_task_retries=0)
+class RolloutActor:
+    """One rollout actor: E = ``cfg.services.envs_per_actor`` envs, policy on CPU torch."""
+
+    def __init__(self, cfg, index: int, store, shards: list, insert_timeout: float = 5.0):
+        import torch
+        torch.set_num_threads(1)
+        self.cfg, self.index, self.store = cfg, int(index), store
+        self.shards = list(shards)
+        self.insert_timeout = float(insert_timeout)
+        ln = cfg.learning
+        model = build_model(cfg.model, cfg.env)
+        self.hidden_size = getattr(model, "hidden_size", 0)
+        seed = int(np.random.SeedSequence([ln.seed, index, 0xAC7]).generate_state(1)[0])
+        self.actor = NetworkActor(cfg, model, seed=seed)
+        self.actor.version = -1
+        self.env = SagMcsEnv(cfg.env, cfg.reward, num_envs=cfg.services.envs_per_actor, seed=0)
+        self.pending: list = []          # episodes whose insert timed out, sent first next time
+        self.episodes = self.env_steps = self.batches = 0
+
+    def pid(self) -> int:
+        return os.getpid()
+
+    def set_shards(self, shards: list) -> None:
+        self.shards = list(shards)
+
+    def _shard(self):
+        return self.shards[self.index % len(self.shards)]
+
+    def _refresh_weights(self) -> bool:
+        found = fetch_weights(self.store, self.actor.version)
+        if found is None:
+            return False
+        version, alpha, weights = found
+        self.actor.load_weights(weights, version, alpha)
+        return True
+
+    def _insert_pending(self) -> bool:
+        if not self.pending:
+            return True
+        try:
+            ok = ray.get(self._shard().insert.remote(self.pending, self.insert_timeout),
+                         timeout=self.insert_timeout + 30.0)
+        except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError):
+            ok = False       # the shard died or is restarting; keep the episodes, retry later
+        if ok:
+            self.pending = []
+        return bool(ok)
+
+    def run(self, seeds: list[int], progress: float) -> dict[str, Any]:
+        """Plays ``len(seeds)`` batches of E episodes (batch b resets with ``seeds[b]``). Returns
+        counts of what was played and stored in this call. A batch whose insert timed out (the
+        learner lags) stays pending and goes out first next call; no new batch is played then."""
+        started = time.monotonic()
+        episodes = steps = 0
+        stored = self._insert_pending()
+        lags_version = []
+        train_reward = train_cfe = None
+        for seed in seeds if stored else ():
+            self._refresh_weights()
+            self.actor.set_progress(progress)
+            obs, info = self.env.reset(seed=int(seed))
+            self.actor.reset()
+            E, U = self.env.num_envs, self.env.num_agents
+            collector = EpisodeCollector(self.env, self.hidden_size)
+            collector.start(info, self.actor.hidden_numpy(E, U))
+            for _ in range(self.cfg.env.episode_length):
+                actions = self.actor.act(obs, info)
+                obs, reward, _, _, info = self.env.step(actions)
+                collector.add(actions, reward, info, self.actor.hidden_numpy(E, U))
+            final = info["final_metrics"]
+            train_reward = float(np.mean(final["reward"]))
+            train_cfe = float(np.mean(final["cfe"]))
+            version = max(self.actor.version, 0)
+            self.pending = collector.finish(version)
+            lags_version.append(version)
+            episodes += E
+            steps += E * self.cfg.env.episode_length
+            stored = self._insert_pending()
+            if not stored:
+                break
+        self.episodes += episodes
+        self.env_steps += steps
+        self.batches += 1
+        return {"index": self.index, "pid": os.getpid(), "episodes": episodes, "env_steps": steps,
+                "stored": stored, "versions": lags_version, "weights_version": self.actor.version,
+                "epsilon": self.actor.epsilon, "train_reward": train_reward,
+                "train_cfe": train_cfe, "seconds": time.monotonic() - started}
+
+
+__all__ = ["RolloutActor", "WeightsStore", "fetch_weights"]

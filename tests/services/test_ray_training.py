@@ -1,0 +1,226 @@
+"""Distributed training on a real local Ray cluster (2 CPUs, no mocks): progress, a rollout actor
+killed by process id mid-run, resume. One cluster for the module (ray.init costs ~5 s)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+
+import pytest
+
+ray = pytest.importorskip("ray")
+
+from sagmcs.config import load_config  # noqa: E402
+from sagmcs.train import checkpoint as ckpt  # noqa: E402
+from services.launcher import train_distributed  # noqa: E402
+from services.learner import concat_batches, split  # noqa: E402
+from services.replay_shard import RateLimiter, ReplayShard  # noqa: E402
+
+QUICK = ["env.episode_length=10", "replay.min_size=20", "learning.batch_size=8",
+         "eval.episodes=2", "eval.interval_updates=40", "learning.updates_per_episode=2"]
+
+
+def quick_cfg(*extra):
+    return load_config("tiny", QUICK + list(extra))
+
+
+def test_cli_routes_train_to_the_launcher():
+    proc = subprocess.run([sys.executable, "-m", "services.cli", "train", "--help"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0
+    for flag in ("--num-actors", "--num-shards", "--duration", "--address", "--resume"):
+        assert flag in proc.stdout
+
+
+def test_ctrl_c_writes_a_final_checkpoint(tmp_path):
+    """SIGINT to the whole process group, as a terminal's Ctrl-C: the driver alone handles it
+    (the local cluster's daemons ignore it), writes the checkpoint and shuts Ray down. Runs before
+    the module's cluster starts, so this process starts its own."""
+    run = tmp_path / "run"
+    args = [a for kv in QUICK for a in ("--set", kv)]
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "train", "--preset", "tiny",
+                             *args, "--episodes", "100000", "--run-dir", str(run), "--json"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline and proc.poll() is None:
+            training = run / "training.jsonl"
+            if training.is_file() and training.read_text().count("\n") >= 4:
+                break
+            time.sleep(0.5)
+        assert proc.poll() is None, proc.communicate()[1][-2000:]
+        os.killpg(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, err[-2000:]
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["interrupted"] is True and summary["counters"]["episodes"] >= 8
+    _, payload = ckpt.load_checkpoint(run / "checkpoints" / "latest.pt")
+    assert payload["counters"] == summary["counters"]
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
+    ray.init(num_cpus=2, object_store_memory=1_000_000_000, include_dashboard=False,
+             _node_ip_address="127.0.0.1", log_to_driver=False)
+    try:
+        yield
+    finally:
+        ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def first_run(cluster, tmp_path_factory):
+    path = tmp_path_factory.mktemp("ray") / "run"
+    rows, scraped = [], []
+
+    def on_progress(row):
+        rows.append(row)
+        if not scraped and row.get("updates", 0) > 0 and row.get("replay_size") \
+                and row.get("metrics_port"):
+            url = f"http://127.0.0.1:{row['metrics_port']}/metrics"
+            scraped.append(urllib.request.urlopen(url, timeout=10).read().decode())
+
+    result = train_distributed(quick_cfg(), path, num_actors=2, num_shards=2, episodes=24,
+                               on_progress=on_progress, metrics_port=0)
+    return path, result, rows, scraped
+
+
+def test_training_makes_progress(first_run):
+    path, result, rows, _ = first_run
+    c = result.counters
+    assert c.episodes == 24 and c.env_steps == 240
+    assert c.updates > 0 and c.weights_version == c.updates
+    versions = [r["weights_version"] for r in rows if "weights_version" in r]
+    assert versions[-1] > versions[0]
+    assert len(rows) >= 2 and rows[-1]["env_steps"] > rows[0]["env_steps"]
+    evals = [json.loads(x) for x in (path / "evaluations.jsonl").read_text().splitlines()]
+    assert evals and len(evals) == c.evaluations
+    assert evals[-1]["updates"] == c.updates and set(evals[-1]["cfe"]) == {"mean", "std"}
+    assert result.final is not None and result.final["cfe"]["mean"] >= 0
+    assert (path / "training.jsonl").read_text().count("\n") >= 2
+    _, payload = ckpt.load_checkpoint(path / "checkpoints" / "latest.pt", expect=quick_cfg())
+    assert payload["counters"] == vars(c)
+    assert result.restarts["total"] == 0
+    names = {comp["name"] for comp in result.components}
+    assert {"learner", "shard-0", "shard-1", "rollout-0", "rollout-1", "evaluator"} <= names
+
+
+def test_metrics_endpoint_is_scraped_during_training(first_run):
+    *_, scraped = first_run
+    assert scraped, "no progress row after the first update"
+    text = scraped[0]
+    for name in ("sagmcs_env_steps_total", "sagmcs_learner_updates_total", "sagmcs_learner_alpha",
+                 "sagmcs_weights_version", 'sagmcs_replay_size{shard="0"}', "sagmcs_policy_lag_bucket"):
+        assert name in text
+    value = [ln for ln in text.splitlines() if ln.startswith("sagmcs_env_steps_total ")][0]
+    assert float(value.split()[1]) > 0
+
+
+def test_resume_continues_counters(first_run):
+    path, first, _, _ = first_run
+    result = train_distributed(quick_cfg(), path, num_actors=2, num_shards=2, episodes=32,
+                               resume=True)
+    assert result.counters.episodes == 32 and result.counters.env_steps == 320
+    assert result.counters.updates > first.counters.updates
+    evals = (path / "evaluations.jsonl").read_text().splitlines()
+    assert len(evals) == result.counters.evaluations > first.counters.evaluations
+
+
+def test_killed_components_are_restarted(cluster, tmp_path):
+    """A rollout actor, a replay shard, the learner and the evaluator killed by process id mid-run:
+    training goes on, each restart is counted once, the learner resumes from its checkpoint."""
+    names = ("rollout-0", "shard-0", "learner", "evaluator")
+    killed, updates_at_kill = {}, []
+
+    def on_progress(row):
+        comps = {c["name"]: c for c in row.get("components", [])}
+        if not killed and row.get("episode", 0) >= 12 and comps:
+            updates_at_kill.append(row["updates"])
+            for name in names:
+                killed[name] = comps[name]["pid"]
+                assert killed[name] > 0
+                os.kill(killed[name], signal.SIGKILL)
+
+    result = train_distributed(quick_cfg(), tmp_path / "run", num_actors=2, num_shards=2,
+                               episodes=48, on_progress=on_progress, checkpoint_every_s=0.5)
+    assert killed
+    assert result.counters.episodes == 48 and result.counters.updates > updates_at_kill[0]
+    assert result.restarts == {"rollout": 1, "shard": 1, "learner": 1, "evaluator": 1, "total": 4}
+    comps = {c["name"]: c for c in result.components}
+    for name, pid in killed.items():
+        assert comps[name]["restarts"] == 1 and comps[name]["pid"] not in (0, pid)
+    assert comps["learner"]["recreated"] == 1          # max_restarts=0: re-created, resumed
+    assert comps["rollout-1"]["restarts"] == 0 and comps["shard-1"]["restarts"] == 0
+    assert result.final is not None
+    rows = [json.loads(x) for x in (tmp_path / "run" / "training.jsonl").read_text().splitlines()]
+    assert rows[-1]["restarts"]["total"] == 4
+
+def _episodes(cfg):
+    """One batch of E real episodes played by an untrained network."""
+    from sagmcs.env.batched import SagMcsEnv
+    from sagmcs.learning.actor import NetworkActor
+    from sagmcs.models import build_model
+    from sagmcs.replay import EpisodeCollector
+    model = build_model(cfg.model, cfg.env)
+    actor = NetworkActor(cfg, model, seed=0)
+    env = SagMcsEnv(cfg.env, cfg.reward, num_envs=cfg.services.envs_per_actor, seed=0)
+    obs, info = env.reset(seed=1)
+    E, U = env.num_envs, env.num_agents
+    collector = EpisodeCollector(env, model.hidden_size)
+    collector.start(info, actor.hidden_numpy(E, U))
+    for _ in range(cfg.env.episode_length):
+        actions = actor.act(obs, info)
+        obs, reward, _, _, info = env.step(actions)
+        collector.add(actions, reward, info, actor.hidden_numpy(E, U))
+    return collector.finish(3), model.hidden_size
+
+
+def test_rate_limiter_bookkeeping():
+    lim = RateLimiter(min_size=20, samples_per_insert=2.0, error_buffer=10.0)
+    assert lim.can_insert() and not lim.can_sample(size=0, n=1)
+    lim.inserted = 20
+    assert lim.can_sample(20, 10) and not lim.can_sample(20, 11)   # credit = error buffer
+    lim.inserted = 25                                              # credit 20: still inserts
+    assert lim.can_insert() and lim.can_sample(25, 20)
+    lim.inserted = 26                                              # credit 22 > 2·buffer
+    assert not lim.can_insert()
+    with pytest.raises(ValueError, match="samples_per_insert"):
+        RateLimiter(1, 0.0, 1.0)
+    assert split(10, 3) == [4, 3, 3] and sum(split(7, 2)) == 7
+
+
+def test_replay_shard_rate_limits_with_timeouts(cluster):
+    cfg = quick_cfg()
+    episodes, hidden = _episodes(cfg)                  # 2 episodes of 10 steps
+    shard = ReplayShard.remote(cfg, 0, 200, hidden, 20, 1.0, 10.0)
+    try:
+        assert ray.get(shard.sample.remote(4, 0.2)) is None        # below min_size: times out
+        assert ray.get(shard.insert.remote(episodes, 1.0)) is True  # 20 steps, credit 10
+        batch = ray.get(shard.sample.remote(8, 0.2))
+        assert batch["actions"].shape[0] == 8 and (batch["weights_version"] == 3).all()
+        assert ray.get(shard.sample.remote(8, 0.2)) is None        # credit 2: inserts lag
+        assert ray.get(shard.insert.remote(episodes, 1.0)) is True  # credit 22
+        assert ray.get(shard.insert.remote(episodes, 0.2)) is False  # samples lag: times out
+        waiting = shard.insert.remote(episodes, 10.0)               # blocks ...
+        time.sleep(0.3)
+        assert ray.get(shard.sample.remote(8, 1.0)) is not None     # ... until a sample frees it
+        assert ray.get(waiting, timeout=10) is True
+        stats = ray.get(shard.stats.remote())
+        assert stats["size"] == 60 and stats["inserts"] == 3 and stats["samples"] == 2
+        assert stats["insert_timeouts"] == 1 and stats["sample_timeouts"] == 2
+        both = concat_batches([batch, ray.get(shard.sample.remote(4, 1.0))])
+        assert both["actions"].shape[0] == 12 and both["obs"]["local"].shape[0] == 12
+    finally:
+        ray.kill(shard)
