@@ -124,11 +124,14 @@ def train_distributed(cfg: Config, run_dir: str | Path, num_actors: int | None =
                       on_progress: Callable[[dict[str, Any]], None] | None = None,
                       checkpoint_every_s: float = 120.0, publish_every: int | None = None,
                       updates_per_call: int | None = None, metrics_port: int | None = None,
-                      metrics_host: str | None = None) -> DistributedResult:
+                      metrics_host: str | None = None,
+                      grpc_port: int | None = None) -> DistributedResult:
     """Trains until ``episodes`` (default ``learning.episodes``) are played or for ``duration``
     seconds. ``metrics_port`` (0: a free port) serves Prometheus metrics from the driver on
     ``metrics_host`` (default ``services.bind_host``) while training runs; the row passed to
-    ``on_progress`` then carries ``metrics_port``."""
+    ``on_progress`` then carries ``metrics_port``. ``grpc_port`` (0: a free port) serves the
+    ``sagmcs.v1.Evaluator`` API from the driver over the live run directory, with every
+    component's state, pid and restarts in the status."""
     from services.evaluator import EvaluatorActor
     from services.learner import LearnerActor
     from services.replay_shard import ReplayShard, shard_capacity
@@ -171,6 +174,18 @@ def train_distributed(cfg: Config, run_dir: str | Path, num_actors: int | None =
             from services.metrics import MetricsExporter
             exporter = MetricsExporter()
             exporter.port = exporter.start_http(metrics_host or cfg.services.bind_host, metrics_port)
+        server = None
+        if grpc_port is not None:
+            from services.grpc_server import serve
+            from services.run_source import RunDirSource
+            source = RunDirSource(run.path, components=lambda: [
+                {"name": c.name, "state": c.state, "pid": c.pid or 0, "restarts": c.restarts}
+                for c in components])
+            server, port = serve(source, host=metrics_host or cfg.services.bind_host, port=grpc_port)
+            print(f"gRPC API on {metrics_host or cfg.services.bind_host}:{port}", file=sys.stderr)
+            if on_progress is not None:
+                report = on_progress
+                on_progress = lambda row: report({**row, "grpc_port": port})  # noqa: E731
         try:
             return _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s,
                           updates_per_call or max(1, ln.updates_per_episode),
@@ -178,6 +193,8 @@ def train_distributed(cfg: Config, run_dir: str | Path, num_actors: int | None =
         finally:
             if exporter is not None:
                 exporter.stop_http()
+            if server is not None:
+                server.stop(1.0)
     finally:
         if started_ray:
             ray.shutdown()
@@ -408,6 +425,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the run in --run-dir")
     p.add_argument("--metrics-port", type=int, help="serve Prometheus metrics on this port "
                    "(0: a free one) at services.bind_host while training")
+    p.add_argument("--grpc-port", type=int, help="serve the gRPC query API on this port "
+                   "(0: a free one) at services.bind_host while training")
     p.add_argument("--json", action="store_true")
     return p
 
@@ -446,7 +465,7 @@ def main(argv: list[str] | None = None) -> int:
 
             result = train_distributed(cfg, run_dir, args.num_actors, args.num_shards, args.episodes,
                                        args.duration, args.address, args.resume, on_progress,
-                                       metrics_port=args.metrics_port)
+                                       metrics_port=args.metrics_port, grpc_port=args.grpc_port)
     except (UsageError, ConfigError, ValueError) as exc:
         print(f"sagmcs train: {exc}", file=sys.stderr)
         return 2

@@ -150,7 +150,6 @@ def test_ray_cluster_launcher_config():
 
 
 def test_ray_cluster_launcher_config_passes_rays_own_validation():
-    pytest.importorskip("ray")
     from ray.autoscaler._private.util import prepare_config, validate_config
 
     cfg = _yaml_docs(DEPLOY / "ray-cluster.yaml")[0]

@@ -25,8 +25,9 @@ def cmd_train(args) -> int:
 
     from sagmcs.train.serial import train_serial, with_episodes
     if not args.serial:
-        raise UsageError("train: the distributed Ray trainer is not in this release yet; "
-                         "run `sagmcs train --serial …`")
+        raise UsageError("train: the distributed Ray trainer lives in the service layer; run the "
+                         "installed `sagmcs` console script (or `python -m services.cli train …`), "
+                         "or pass --serial")
     cfg = with_episodes(config_from_args(args), args.episodes)
     run_dir = Path(args.run_dir or f"runs/{cfg.preset}-{time.strftime('%Y%m%d-%H%M%S')}")
     columns = (TextColumn("[bold]train[/]"), BarColumn(), TextColumn("{task.completed}/{task.total} ep"),

@@ -64,7 +64,7 @@ def test_render_checkpoint(trained, tmp_path):
     (("evaluate", "--checkpoint", "/nonexistent/ckpt.pt"), "no such file"),
     (("evaluate",), "--checkpoint"),
     (("evaluate", "--policy", "random", "--preset", "tiny", "--dropout", "0,2"), "--dropout"),
-    (("train", "--preset", "tiny"), "--serial"),
+    (("train", "--preset", "tiny"), "--serial"),   # python -m sagmcs has no Ray layer
     (("train", "--serial", "--preset", "tiny", "--set", "learning.gamma=3"), "learning.gamma"),
 ])
 def test_bad_input_exits_2(args, needle):

@@ -9,7 +9,7 @@ from gymnasium import spaces
 import sagmcs
 from sagmcs.env.pettingzoo_env import SagMcsParallelEnv
 
-pettingzoo_test = pytest.importorskip("pettingzoo.test")
+import pettingzoo.test as pettingzoo_test  # noqa: E402
 
 
 def _episode_length(env: SagMcsParallelEnv) -> int:
@@ -185,7 +185,6 @@ def test_render_mode_validation():
 
 
 def test_render_rgb_array():
-    pytest.importorskip("sagmcs.env.render")
     env = sagmcs.parallel_env("tiny", seed=0, render_mode="rgb_array")
     env.reset()
     env.step({a: 1 for a in env.agents})

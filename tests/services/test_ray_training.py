@@ -11,12 +11,15 @@ import sys
 import time
 import urllib.request
 
+import grpc
 import pytest
 
-ray = pytest.importorskip("ray")
+import ray  # noqa: E402
 
 from sagmcs.config import load_config  # noqa: E402
 from sagmcs.train import checkpoint as ckpt  # noqa: E402
+from services.api import evaluator_pb2 as pb  # noqa: E402
+from services.api import evaluator_pb2_grpc as pb_grpc  # noqa: E402
 from services.launcher import train_distributed  # noqa: E402
 from services.learner import concat_batches, split  # noqa: E402
 from services.replay_shard import RateLimiter, ReplayShard  # noqa: E402
@@ -83,7 +86,7 @@ def cluster():
 @pytest.fixture(scope="module")
 def first_run(cluster, tmp_path_factory):
     path = tmp_path_factory.mktemp("ray") / "run"
-    rows, scraped = [], []
+    rows, scraped, statuses = [], [], []
 
     def on_progress(row):
         rows.append(row)
@@ -91,14 +94,18 @@ def first_run(cluster, tmp_path_factory):
                 and row.get("metrics_port"):
             url = f"http://127.0.0.1:{row['metrics_port']}/metrics"
             scraped.append(urllib.request.urlopen(url, timeout=10).read().decode())
+        if not statuses and row.get("updates", 0) > 0 and row.get("grpc_port"):
+            with grpc.insecure_channel(f"127.0.0.1:{row['grpc_port']}") as channel:
+                stub = pb_grpc.EvaluatorStub(channel)
+                statuses.append(stub.GetStatus(pb.GetStatusRequest(), timeout=10))
 
     result = train_distributed(quick_cfg(), path, num_actors=2, num_shards=2, episodes=24,
-                               on_progress=on_progress, metrics_port=0)
-    return path, result, rows, scraped
+                               on_progress=on_progress, metrics_port=0, grpc_port=0)
+    return path, result, rows, scraped, statuses
 
 
 def test_training_makes_progress(first_run):
-    path, result, rows, _ = first_run
+    path, result, rows, *_ = first_run
     c = result.counters
     assert c.episodes == 24 and c.env_steps == 240
     assert c.updates > 0 and c.weights_version == c.updates
@@ -118,7 +125,7 @@ def test_training_makes_progress(first_run):
 
 
 def test_metrics_endpoint_is_scraped_during_training(first_run):
-    *_, scraped = first_run
+    *_, scraped, _ = first_run
     assert scraped, "no progress row after the first update"
     text = scraped[0]
     for name in ("sagmcs_env_steps_total", "sagmcs_learner_updates_total", "sagmcs_learner_alpha",
@@ -128,8 +135,18 @@ def test_metrics_endpoint_is_scraped_during_training(first_run):
     assert float(value.split()[1]) > 0
 
 
+def test_grpc_status_during_training_lists_components(first_run):
+    *_, statuses = first_run
+    assert statuses, "no progress row with a gRPC port after the first update"
+    status = statuses[0]
+    assert status.counters.updates > 0
+    components = {c.name: c for c in status.components}
+    assert {"learner", "shard-0", "shard-1", "rollout-0", "rollout-1"} <= set(components)
+    assert all(c.pid > 0 for c in components.values())
+
+
 def test_resume_continues_counters(first_run):
-    path, first, _, _ = first_run
+    path, first, *_ = first_run
     result = train_distributed(quick_cfg(), path, num_actors=2, num_shards=2, episodes=32,
                                resume=True)
     assert result.counters.episodes == 32 and result.counters.env_steps == 320
