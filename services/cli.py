@@ -17,6 +17,9 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] == "query":
         from services.query import main as query_main
         return query_main(argv[1:])
+    if argv[:2] == ["bench", "system"]:
+        from services.bench_system import main as bench_main
+        return bench_main(argv[2:])
     if argv and argv[0] == "serve":
         from services.serve_run import main as serve_main
         return serve_main(argv[1:])
