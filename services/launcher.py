@@ -12,7 +12,6 @@ Only loops and data movement live here; the maths is ``sagmcs``'s.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import signal
 import sys
@@ -432,8 +431,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from sagmcs.cli.common import UsageError, config_from_args, console, metrics_table
-    from sagmcs.cli.train_commands import _reference_rows
+    from sagmcs.cli.common import UsageError, config_from_args, console
+    from sagmcs.cli.train_commands import report_training
     from sagmcs.config import ConfigError
 
     args = build_parser().parse_args(argv)
@@ -469,23 +468,9 @@ def main(argv: list[str] | None = None) -> int:
     except (UsageError, ConfigError, ValueError) as exc:
         print(f"sagmcs train: {exc}", file=sys.stderr)
         return 2
-    cfg = with_episodes(cfg, args.episodes)
-    summary = {"run_dir": str(run_dir), "counters": vars(result.counters),
-               "interrupted": result.interrupted, "final": result.final,
-               "restarts": result.restarts, "components": result.components}
-    if args.json:
-        print(json.dumps(summary))
-    elif result.final is not None:
-        rows = [("ms-SDRGN" if cfg.model.kind == "ms_sdrgn" else cfg.model.kind, result.final)]
-        rows += _reference_rows(cfg, cfg.eval.episodes, cfg.eval.seed)
-        c = result.counters
-        console().print(metrics_table(
-            f"final evaluation, {cfg.eval.episodes} episodes (seed {cfg.eval.seed}); "
-            f"{c.episodes} episodes, {c.updates} updates", rows))
-        console().print(f"run directory: {run_dir}  (restarts: {result.restarts['total']})")
-    else:
-        console().print(f"interrupted: final checkpoint written to {run_dir}/checkpoints/latest.pt")
-    return 130 if result.interrupted else 0
+    return report_training(with_episodes(cfg, args.episodes), result, run_dir, args.json,
+                           extra={"restarts": result.restarts, "components": result.components},
+                           footer=f"  (restarts: {result.restarts['total']})")
 
 
 __all__ = ["train_distributed", "DistributedResult", "start_ray", "main", "build_parser"]

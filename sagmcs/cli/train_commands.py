@@ -42,9 +42,16 @@ def cmd_train(args) -> int:
                 f"eval CFE {cfe}  α {row.get('alpha', float('nan')):.4f}"))
 
         result = train_serial(cfg, run_dir, resume=args.resume, on_progress=on_progress)
+    return report_training(cfg, result, run_dir, args.json)
+
+
+def report_training(cfg: Config, result, run_dir: Path, as_json: bool, extra: dict | None = None,
+                    footer: str = "") -> int:
+    """The end of a training command: a JSON summary, or the final evaluation next to random and
+    greedy on the same seeds; exit status 130 after Ctrl-C."""
     summary = {"run_dir": str(run_dir), "counters": vars(result.counters),
-               "interrupted": result.interrupted, "final": result.final}
-    if args.json:
+               "interrupted": result.interrupted, "final": result.final, **(extra or {})}
+    if as_json:
         print(json.dumps(summary))
     elif result.final is not None:
         rows = [("ms-SDRGN" if cfg.model.kind == "ms_sdrgn" else cfg.model.kind, result.final)]
@@ -53,7 +60,7 @@ def cmd_train(args) -> int:
         console().print(metrics_table(
             f"final evaluation, {cfg.eval.episodes} episodes (seed {cfg.eval.seed}); "
             f"{c.episodes} episodes, {c.updates} updates", rows))
-        console().print(f"run directory: {run_dir}")
+        console().print(f"run directory: {run_dir}{footer}")
     else:
         console().print(f"interrupted: final checkpoint written to {run_dir}/checkpoints/latest.pt")
     return 130 if result.interrupted else 0
