@@ -1,0 +1,66 @@
+"""A real Prometheus server scrapes the exporter and answers a query through its HTTP API."""
+
+import json
+import shutil
+import socket
+import subprocess
+import time
+import urllib.parse
+import urllib.request
+
+import pytest
+
+from services.metrics import MetricsExporter
+
+pytestmark = pytest.mark.skipif(shutil.which("prometheus") is None,
+                                reason="prometheus is not installed (.ci/run installs Debian's)")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_prometheus_scrapes_the_exporter(tmp_path):
+    exporter = MetricsExporter()
+    metrics_port = exporter.start_http("127.0.0.1", 0)
+    exporter.update_from_evaluation({"cfe": {"mean": 0.4242, "std": 0.1},
+                                     "reward": {"mean": 12.5, "std": 1.0}})
+    exporter.update_from_training({"updates": 37, "env_steps": 1200, "loss": 0.5})
+    web_port = free_port()
+    config = tmp_path / "prometheus.yml"
+    config.write_text("global:\n  scrape_interval: 1s\nscrape_configs:\n  - job_name: sagmcs\n"
+                      f"    static_configs:\n      - targets: ['127.0.0.1:{metrics_port}']\n")
+    proc = subprocess.Popen(["prometheus", f"--config.file={config}",
+                             f"--storage.tsdb.path={tmp_path / 'data'}",
+                             f"--web.listen-address=127.0.0.1:{web_port}"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        def query(expr):
+            url = (f"http://127.0.0.1:{web_port}/api/v1/query?"
+                   + urllib.parse.urlencode({"query": expr}))
+            with urllib.request.urlopen(url, timeout=5) as response:
+                return json.loads(response.read())["data"]["result"]
+
+        result, deadline = [], time.monotonic() + 60
+        while time.monotonic() < deadline and proc.poll() is None:
+            try:
+                result = query('sagmcs_eval_cfe{job="sagmcs"}')
+                if result:
+                    break
+            except OSError:
+                pass  # not listening yet
+            time.sleep(0.5)
+        assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+        assert result, "Prometheus never scraped sagmcs_eval_cfe"
+        assert float(result[0]["value"][1]) == pytest.approx(0.4242)
+        updates = query("sagmcs_learner_updates_total")
+        assert updates and float(updates[0]["value"][1]) == 37
+        targets = json.loads(urllib.request.urlopen(
+            f"http://127.0.0.1:{web_port}/api/v1/targets", timeout=5).read())
+        assert targets["data"]["activeTargets"][0]["health"] == "up"
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+        exporter.stop_http()
