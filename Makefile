@@ -6,7 +6,9 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench install clean
+DEMO_RUN := runs/demo-$(shell date +%Y%m%d-%H%M%S)
+
+.PHONY: demo env-demo test bench install clean
 
 $(STAMP): pyproject.toml constraints-cpu.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -16,8 +18,15 @@ $(STAMP): pyproject.toml constraints-cpu.txt
 
 install: $(STAMP)
 
+# A short distributed training of the tiny preset on a local Ray cluster (about two minutes on
+# 2 cores), its evaluation table, and a GIF of the trained policy.
 demo: $(STAMP)
-	$(BIN)/sagmcs env rollout --preset paper --policy greedy --episodes 8 --render out/demo.gif
+	$(BIN)/sagmcs train --preset tiny --run-dir $(DEMO_RUN)
+	$(BIN)/sagmcs render --checkpoint $(DEMO_RUN) --out out/demo.gif
+
+# The environment alone: the greedy policy on the paper preset, metrics table and GIF.
+env-demo: $(STAMP)
+	$(BIN)/sagmcs env rollout --preset paper --policy greedy --episodes 8 --render out/env-demo.gif
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
