@@ -15,9 +15,27 @@ from dataclasses import replace
 from pathlib import Path
 
 
-def _rates(counters, seconds: float) -> dict[str, float]:
-    return {"env_steps": counters.env_steps, "updates": counters.updates, "seconds": seconds,
-            "env_steps_per_s": counters.env_steps / seconds, "updates_per_s": counters.updates / seconds}
+class _Rows:
+    """Collects the trainer's progress rows with their arrival times. Rates are measured over the
+    second half of the training loop, in both modes alike: set-up, Ray start-up, the replay's
+    warm-up (acting before ``min_size``, the rate limiter's error buffer) and the final evaluation
+    are left out."""
+
+    def __init__(self):
+        self.rows: list[tuple[float, dict]] = []
+
+    def __call__(self, row: dict) -> None:
+        if row.get("env_steps_per_s") is not None:
+            self.rows.append((time.monotonic(), row))
+
+    def rates(self, seconds: float) -> dict[str, float]:
+        (t0, _), (t1, last) = self.rows[0], self.rows[-1]
+        mid_time, mid = next((t, r) for t, r in self.rows if t >= (t0 + t1) / 2)
+        window = max(t1 - mid_time, 1e-9)
+        return {"env_steps": last["env_steps"], "updates": last["updates"], "seconds": seconds,
+                "window_s": window,
+                "env_steps_per_s": (last["env_steps"] - mid["env_steps"]) / window,
+                "updates_per_s": (last["updates"] - mid["updates"]) / window}
 
 
 def bench_system(cfg, seconds: float, actor_counts=(1, 2)) -> dict:
@@ -36,21 +54,21 @@ def bench_system(cfg, seconds: float, actor_counts=(1, 2)) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         E = cfg.services.envs_per_actor
         probe_episodes = max(E, cfg.replay.min_size // T + 2 * E)
-        start = time.monotonic()
-        train_serial(with_episodes(cfg, probe_episodes), Path(tmp) / "probe")
-        per_episode = (time.monotonic() - start) / probe_episodes
-        episodes = max(probe_episodes, int(seconds / max(per_episode, 1e-6)) // E * E)
-        start = time.monotonic()
-        result = train_serial(with_episodes(cfg, episodes), Path(tmp) / "serial")
-        report["runs"].append({"mode": "serial", **_rates(result.counters, time.monotonic() - start)})
+        probe = _Rows()
+        train_serial(with_episodes(cfg, probe_episodes), Path(tmp) / "probe", on_progress=probe)
+        per_episode = T / max(probe.rows[-1][1]["env_steps_per_s"], 1e-6)
+        episodes = max(probe_episodes, int(seconds / per_episode) // E * E)
+        start, rows = time.monotonic(), _Rows()
+        train_serial(with_episodes(cfg, episodes), Path(tmp) / "serial", on_progress=rows)
+        report["runs"].append({"mode": "serial", **rows.rates(time.monotonic() - start)})
         started = start_ray()
         try:
             for n in actor_counts:
-                start = time.monotonic()
-                result = train_distributed(cfg, Path(tmp) / f"ray{n}", num_actors=n,
-                                           num_shards=min(n, 2), duration=seconds)
-                report["runs"].append({"mode": f"ray, {n} actor{'s' if n > 1 else ''}",
-                                       "actors": n, **_rates(result.counters, time.monotonic() - start)})
+                start, rows = time.monotonic(), _Rows()
+                train_distributed(cfg, Path(tmp) / f"ray{n}", num_actors=n,
+                                           num_shards=min(n, 2), duration=seconds, on_progress=rows)
+                report["runs"].append({"mode": f"ray, {n} actor{'s' if n > 1 else ''}", "actors": n,
+                                       **rows.rates(time.monotonic() - start)})
         finally:
             if started:
                 import ray
@@ -68,12 +86,16 @@ def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="sagmcs bench system", description=__doc__.splitlines()[0])
     add_config_args(p)
     p.add_argument("--seconds", type=float, default=60.0, help="wall-clock per configuration")
+    p.add_argument("--actors", type=int, nargs="+", default=[1, 2], metavar="N",
+                   help="rollout-actor counts to run (default: 1 2)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     try:
         if args.seconds <= 0:
             raise ConfigError(f"--seconds: expected > 0, got {args.seconds}")
-        report = bench_system(config_from_args(args), args.seconds)
+        if min(args.actors) < 1:
+            raise ConfigError(f"--actors: expected counts >= 1, got {min(args.actors)}")
+        report = bench_system(config_from_args(args), args.seconds, tuple(args.actors))
     except (ConfigError, ValueError) as exc:
         print(f"sagmcs bench system: error: {exc}", file=sys.stderr)
         return 2

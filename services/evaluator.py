@@ -15,18 +15,20 @@ from services.rollout import fetch_weights
 
 @ray.remote(num_cpus=0.25, max_restarts=3, max_task_retries=0)
 class EvaluatorActor:
-    def __init__(self, cfg, store):
+    def __init__(self, cfg):
         import torch
         torch.set_num_threads(1)
-        self.cfg, self.store = cfg, store
+        self.cfg = cfg
         self.version, self.alpha, self.weights = -1, None, None
 
     def pid(self) -> int:
         return os.getpid()
 
-    def evaluate(self, episodes: int, seed: int, dropout: float | None = None) -> dict[str, Any] | None:
-        """{"weights_version", "summary"} of the latest weights, or None before any publication."""
-        found = fetch_weights(self.store, self.version)
+    def evaluate(self, store, episodes: int, seed: int,
+                 dropout: float | None = None) -> dict[str, Any] | None:
+        """{"weights_version", "summary"} of the latest weights in ``store`` (handed over per call,
+        see ``RolloutActor.run``), or None before any publication."""
+        found = fetch_weights(store, self.version)
         if found is not None:
             self.version, self.alpha, self.weights = found
         if self.weights is None:

@@ -36,6 +36,17 @@ ACTOR_ERRORS = (ray.exceptions.RayActorError,)
 MAX_FAILURES = 10
 
 
+class TrainingFailed(RuntimeError):
+    """A component raised inside a Ray task (a bug rather than a crash, which is restarted):
+    training stopped; the message names the component, the error and the checkpoint kept."""
+
+
+class _TaskFailed(Exception):
+    def __init__(self, component: "_Component", error: BaseException):
+        super().__init__(component.name)
+        self.component, self.error = component, error
+
+
 @dataclass
 class DistributedResult(TrainResult):
     restarts: dict[str, int] = field(default_factory=dict)
@@ -59,7 +70,8 @@ def start_ray(address: str | None = None, num_cpus: int | None = None) -> bool:
         if address is not None:
             ray.init(address=address, log_to_driver=False)
         else:
-            ray.init(num_cpus=num_cpus or os.cpu_count() or 2,
+            # address="local": a new cluster even when `ray start` left one running here
+            ray.init(address="local", num_cpus=num_cpus or os.cpu_count() or 2,
                      object_store_memory=OBJECT_STORE_BYTES, include_dashboard=False,
                      _node_ip_address="127.0.0.1", log_to_driver=False)
     finally:
@@ -162,9 +174,9 @@ def train_distributed(cfg: Config, run_dir: str | Path, num_actors: int | None =
             cfg, str(run.path), store, [s.handle for s in shards],
             publish_every or max(1, ln.updates_per_episode),
             resume or run.latest_checkpoint() is not None))    # a re-created learner resumes
-        actors = [_Component(f"rollout-{i}", lambda i=i: RolloutActor.remote(
-            cfg, i, store, [s.handle for s in shards])) for i in range(N)]
-        evaluator = _Component("evaluator", lambda: EvaluatorActor.remote(cfg, store))
+        actors = [_Component(f"rollout-{i}", lambda i=i: RolloutActor.remote(cfg, i))
+                  for i in range(N)]
+        evaluator = _Component("evaluator", lambda: EvaluatorActor.remote(cfg))
         components = [learner, *shards, *actors, evaluator]
         for c, pid in zip(components, ray.get([c.handle.pid.remote() for c in components])):
             c.seen(pid)
@@ -222,6 +234,7 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
     replay_size: dict[str, int] = {}
     train_reward = train_cfe = epsilon = None
     lags: list[float] = []
+    learner_time = {"learner_wait_s": 0.0, "learner_update_s": 0.0}
     interrupted = False
 
     def restarts() -> dict[str, int]:
@@ -243,7 +256,8 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
 
     def submit_run(actor: _Component) -> None:
         nonlocal next_batch
-        ref = actor.handle.run.remote([episode_seed(ln.seed, next_batch)], progress())
+        shard = shards[actors.index(actor) % len(shards)].handle    # client-side routing
+        ref = actor.handle.run.remote([episode_seed(ln.seed, next_batch)], progress(), store, shard)
         next_batch += 1
         inflight[ref] = ("run", actor, E)
 
@@ -252,10 +266,7 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
 
     def rewire(shard_recreated: bool) -> None:
         if shard_recreated:
-            handles = [s.handle for s in shards]
-            for a in actors:
-                a.handle.set_shards.remote(handles)
-            learner.handle.set_shards.remote(handles)
+            learner.handle.set_shards.remote([s.handle for s in shards])
 
     def evaluation_record(result: dict[str, Any]) -> dict[str, Any]:
         version = int(result["weights_version"])
@@ -285,6 +296,8 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
                 kind, comp, _ = inflight.pop(ref)
                 try:
                     out = ray.get(ref)
+                except ray.exceptions.RayTaskError as exc:
+                    raise _TaskFailed(comp, exc) from exc
                 except ACTOR_ERRORS as exc:
                     recreated = comp.failed(exc)
                     if kind == "run" and not acting_done():
@@ -316,7 +329,7 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
                                "alpha": alpha, "weights_version": counters.weights_version,
                                "actor": out["index"], "replay_size": dict(replay_size),
                                "policy_lag_mean": sum(lags) / len(lags) if lags else None,
-                               "restarts": restarts(), **stats}
+                               "restarts": restarts(), **learner_time, **stats}
                         run.append_training(row)
                         if exporter is not None:
                             exporter.update_from_training({
@@ -333,6 +346,8 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
                     counters.weights_version = max(out["weights_version"], 0)
                     stats, alpha = out["stats"] or stats, out["alpha"]
                     lags = (lags + list(out["policy_lag"]))[-256:]
+                    learner_time = {"learner_wait_s": out["wait_seconds"],
+                                    "learner_update_s": out["update_seconds"]}
                     if exporter is not None:
                         exporter.update_from_training({"updates": counters.updates,
                                                        "policy_lag": out["policy_lag"],
@@ -356,8 +371,8 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
             busy = {(k, id(c)) for k, c, _ in inflight.values()}
             if counters.updates >= next_eval and ("eval", id(evaluator)) not in busy \
                     and counters.weights_version > 0:
-                submit("eval", evaluator, evaluator.handle.evaluate.remote(cfg.eval.episodes,
-                                                                         cfg.eval.seed))
+                submit("eval", evaluator,
+                       evaluator.handle.evaluate.remote(store, cfg.eval.episodes, cfg.eval.seed))
                 next_eval = (counters.updates // interval + 1) * interval
             if now - last_stats > 1.0:
                 for s in shards:
@@ -367,6 +382,8 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
             if now - last_save > checkpoint_every_s:
                 try:
                     save()
+                except ray.exceptions.RayTaskError as exc:
+                    raise _TaskFailed(learner, exc) from exc
                 except ACTOR_ERRORS:
                     pass          # the learner died: its pending train call reports and restarts it
                 last_save = now
@@ -377,6 +394,8 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
                         inflight.pop(ref)
     except KeyboardInterrupt:
         interrupted = True
+    except _TaskFailed as failed:
+        _stop_after_failure(failed, learner, counters, save)
     # ---------------------------------------------------------------- final publish, checkpoint, eval
     for attempt in range(2):          # a learner that died at the very end is re-created once
         try:
@@ -392,7 +411,8 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
             out = None
             for attempt in range(2):
                 try:
-                    out = ray.get(evaluator.handle.evaluate.remote(cfg.eval.episodes, cfg.eval.seed))
+                    out = ray.get(evaluator.handle.evaluate.remote(store, cfg.eval.episodes,
+                                                                   cfg.eval.seed))
                     break
                 except ACTOR_ERRORS as exc:
                     evaluator.failed(exc)
@@ -404,6 +424,24 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
     comps = [c.row() for c in (learner, *shards, *actors, evaluator)]
     return DistributedResult(counters=counters, final=final, history=history,
                              interrupted=interrupted, restarts=restarts(), components=comps)
+
+
+def _stop_after_failure(failed: _TaskFailed, learner: _Component, counters: Counters,
+                        save: Callable[[], None]) -> None:
+    """Writes the final checkpoint (unless the learner itself failed: its state may be half
+    updated, so the last periodic checkpoint stays) and raises :class:`TrainingFailed`."""
+    cause = getattr(failed.error, "cause", None) or failed.error
+    message = f"{failed.component.name} failed: {type(cause).__name__}: {cause}"
+    kept = "the last periodic checkpoint is kept"
+    if failed.component is not learner:
+        try:
+            counters.weights_version = ray.get(learner.handle.publish.remote(), timeout=120)
+            save()
+            kept = "final checkpoint written"
+        except ray.exceptions.RayError:
+            pass
+    raise TrainingFailed(f"{message} ({kept}; training stopped at {counters.episodes} episodes, "
+                         f"{counters.updates} updates)") from None
 
 
 # ------------------------------------------------------------------------------------ CLI
@@ -468,12 +506,16 @@ def main(argv: list[str] | None = None) -> int:
     except (UsageError, ConfigError, ValueError) as exc:
         print(f"sagmcs train: {exc}", file=sys.stderr)
         return 2
+    except TrainingFailed as exc:
+        print(f"sagmcs train: error: {exc}; run directory {run_dir}", file=sys.stderr)
+        return 1
     return report_training(with_episodes(cfg, args.episodes), result, run_dir, args.json,
                            extra={"restarts": result.restarts, "components": result.components},
                            footer=f"  (restarts: {result.restarts['total']})")
 
 
-__all__ = ["train_distributed", "DistributedResult", "start_ray", "main", "build_parser"]
+__all__ = ["train_distributed", "DistributedResult", "TrainingFailed", "start_ray", "main",
+           "build_parser"]
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ import ray
 
 from sagmcs.learning.learner import make_learner
 from sagmcs.train import checkpoint as ckpt
+from services.faults import FaultPoint
 
 #: Seconds a shard that failed to answer (empty, rate limited, dead) is left out of the split.
 SKIP_SECONDS = 1.0
@@ -49,7 +50,7 @@ class LearnerActor:
     def __init__(self, cfg, run_dir: str, store, shards: list, publish_every: int = 8,
                  resume: bool = False, sample_timeout: float = 0.5):
         import torch
-        torch.set_num_threads(1)
+        torch.set_num_threads(cfg.services.learner_threads or os.cpu_count() or 1)
         self.cfg = cfg
         self.checkpoints = Path(run_dir) / "checkpoints"
         self.store, self.shards = store, list(shards)
@@ -73,6 +74,8 @@ class LearnerActor:
         self.next = None              # prefetched sample calls
         self.stats: dict[str, float] = {}
         self.sample_failures = 0
+        self.wait_seconds = self.update_seconds = 0.0     # waiting for batches / in updates
+        self.fault = FaultPoint("learner")
         self.publish()
 
     # ------------------------------------------------------------------ plumbing
@@ -145,16 +148,21 @@ class LearnerActor:
         """Up to ``max_updates`` updates (fewer when the shards make it wait, or after
         ``max_seconds``). The next batch's sample calls are issued before each update runs."""
         started = time.monotonic()
+        self.fault.tick()
         batch_size = self.cfg.learning.batch_size
         done, lags = 0, []
         while done < max_updates and time.monotonic() - started < max_seconds:
             calls = self.next if self.next is not None else self._issue(batch_size)
             self.next = None
+            waited = time.monotonic()
             batch = self._collect(calls)
             self.next = self._issue(batch_size)          # prefetch while this batch trains
+            self.wait_seconds += time.monotonic() - waited
             if batch is None:
                 break
+            computed = time.monotonic()
             self.stats = self.learner.update(batch)
+            self.update_seconds += time.monotonic() - computed
             self.updates += 1
             done += 1
             if len(lags) < 256:
@@ -164,7 +172,8 @@ class LearnerActor:
         return {"pid": os.getpid(), "done": done, "updates": self.updates,
                 "weights_version": self.version, "stats": dict(self.stats),
                 "alpha": self.learner.temperature, "policy_lag": lags,
-                "sample_failures": self.sample_failures, "seconds": time.monotonic() - started}
+                "sample_failures": self.sample_failures, "seconds": time.monotonic() - started,
+                "wait_seconds": self.wait_seconds, "update_seconds": self.update_seconds}
 
     def checkpoint(self, counters: dict[str, int], name: str = "latest.pt") -> dict[str, int]:
         """Writes ``checkpoints/<name>``; returns the counters written (the learner's own updates

@@ -20,6 +20,7 @@ from sagmcs.env.batched import SagMcsEnv
 from sagmcs.learning.actor import NetworkActor
 from sagmcs.models import build_model
 from sagmcs.replay import EpisodeCollector
+from services.faults import FaultPoint
 
 
 @ray.remote(num_cpus=0.01, max_restarts=-1)
@@ -62,11 +63,11 @@ def fetch_weights(store, known_version: int, timeout: float = 30.0):
 class RolloutActor:
     """One rollout actor: E = ``cfg.services.envs_per_actor`` envs, policy on CPU torch."""
 
-    def __init__(self, cfg, index: int, store, shards: list, insert_timeout: float = 5.0):
+    def __init__(self, cfg, index: int, insert_timeout: float = 5.0):
         import torch
         torch.set_num_threads(1)
-        self.cfg, self.index, self.store = cfg, int(index), store
-        self.shards = list(shards)
+        self.cfg, self.index = cfg, int(index)
+        self.store = self.shard = None      # handed over with every run() call
         self.insert_timeout = float(insert_timeout)
         ln = cfg.learning
         model = build_model(cfg.model, cfg.env)
@@ -77,15 +78,10 @@ class RolloutActor:
         self.env = SagMcsEnv(cfg.env, cfg.reward, num_envs=cfg.services.envs_per_actor, seed=0)
         self.pending: list = []          # episodes whose insert timed out, sent first next time
         self.episodes = self.env_steps = self.batches = 0
+        self.fault = FaultPoint("rollout")
 
     def pid(self) -> int:
         return os.getpid()
-
-    def set_shards(self, shards: list) -> None:
-        self.shards = list(shards)
-
-    def _shard(self):
-        return self.shards[self.index % len(self.shards)]
 
     def _refresh_weights(self) -> bool:
         found = fetch_weights(self.store, self.actor.version)
@@ -99,7 +95,7 @@ class RolloutActor:
         if not self.pending:
             return True
         try:
-            ok = ray.get(self._shard().insert.remote(self.pending, self.insert_timeout),
+            ok = ray.get(self.shard.insert.remote(self.pending, self.insert_timeout),
                          timeout=self.insert_timeout + 30.0)
         except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError):
             ok = False       # the shard died or is restarting; keep the episodes, retry later
@@ -107,11 +103,18 @@ class RolloutActor:
             self.pending = []
         return bool(ok)
 
-    def run(self, seeds: list[int], progress: float) -> dict[str, Any]:
-        """Plays ``len(seeds)`` batches of E episodes (batch b resets with ``seeds[b]``). Returns
-        counts of what was played and stored in this call. A batch whose insert timed out (the
-        learner lags) stays pending and goes out first next call; no new batch is played then."""
+    def run(self, seeds: list[int], progress: float, store, shard) -> dict[str, Any]:
+        """Plays ``len(seeds)`` batches of E episodes (batch b resets with ``seeds[b]``) with the
+        weights of ``store`` and sends them to ``shard``. Returns counts of what was played and
+        stored in this call. A batch whose insert timed out (the learner lags) stays pending and
+        goes out first next call; no new batch is played then.
+
+        The handles come with each call rather than with the constructor: Ray keeps constructor
+        arguments that hold actor handles in the object store, which a restart may not find
+        (ray-project/ray#53727), and the driver always knows the current shard."""
         started = time.monotonic()
+        self.fault.tick()
+        self.store, self.shard = store, shard
         episodes = steps = 0
         stored = self._insert_pending()
         lags_version = []

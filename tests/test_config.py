@@ -68,6 +68,7 @@ def test_yaml_and_json_files(tmp_path):
     ("model.kind=transformer", "model.kind"),
     ("replay.min_size=100000", "replay.min_size"),
     ("services.grpc_port=70000", "services.grpc_port"),
+    ("services.learner_threads=-1", "services.learner_threads"),
 ])
 def test_invalid_values_name_the_field(override, field):
     with pytest.raises(ConfigError) as err:

@@ -235,6 +235,9 @@ class ServicesConfig:
     """Batched envs per actor."""
     num_shards: int = 2
     """Replay shards."""
+    learner_threads: int = 0
+    """Torch threads of the learner; 0 = the CPU count of its machine (the learner is the usual
+    bottleneck; rollout actors, shards and the evaluator run one thread each)."""
     metrics_port: int = 9100
     """Prometheus endpoint port."""
     grpc_port: int = 50051

@@ -105,6 +105,7 @@ def validate(cfg: Config) -> None:
     sv = cfg.services
     for name in ("num_actors", "envs_per_actor", "num_shards"):
         _positive_int(sv, "services", name)
+    _positive_int(sv, "services", "learner_threads", minimum=0)
     for name in ("metrics_port", "grpc_port"):
         port = getattr(sv, name)
         _check(0 <= port <= 65535, f"services.{name}", f"must be a port in [0, 65535], got {port}")

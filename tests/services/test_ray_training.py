@@ -75,7 +75,7 @@ def test_ctrl_c_writes_a_final_checkpoint(tmp_path):
 @pytest.fixture(scope="module")
 def cluster():
     os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
-    ray.init(num_cpus=2, object_store_memory=1_000_000_000, include_dashboard=False,
+    ray.init(address="local", num_cpus=2, object_store_memory=1_000_000_000, include_dashboard=False,
              _node_ip_address="127.0.0.1", log_to_driver=False)
     try:
         yield

@@ -1,0 +1,111 @@
+"""`sagmcs train` as a user runs it, each in its own process with its own Ray: joining a cluster
+started by `ray start --head` (`--address auto`), and a bug-type exception inside an actor task
+(injected with SAGMCS_FAULT) stopping training with a clear error and a checkpoint."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+
+from sagmcs.train import checkpoint as ckpt
+
+QUICK = ["env.episode_length=10", "replay.min_size=20", "learning.batch_size=8",
+         "eval.episodes=2", "eval.interval_updates=40", "learning.updates_per_episode=2"]
+RAY = Path(sys.executable).with_name("ray")
+
+
+def _train(run: Path, *flags: str, env: dict | None = None, timeout: float = 240):
+    args = [a for kv in QUICK for a in ("--set", kv)]
+    return subprocess.run([sys.executable, "-m", "services.cli", "train", "--preset", "tiny", *args,
+                           *flags, "--run-dir", str(run), "--json"],
+                          capture_output=True, text=True, timeout=timeout,
+                          env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0", **(env or {})})
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _listening(port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(0.5)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def test_joins_a_cluster_started_by_ray_start(tmp_path):
+    port = _free_port()
+    # its own (short: socket paths) temp dir, so that the head's address file does not make
+    # later ray.init() calls on this machine try to join it
+    temp_dir = tempfile.mkdtemp(prefix="ray", dir="/tmp")
+    head = subprocess.Popen([str(RAY), "start", "--head", "--block", "--port", str(port),
+                             "--temp-dir", temp_dir,
+                             "--node-ip-address", "127.0.0.1", "--num-cpus", "2",
+                             "--object-store-memory", "300000000", "--include-dashboard", "false",
+                             "--disable-usage-stats"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True,
+                            env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"})
+    try:
+        deadline = time.monotonic() + 60
+        while not _listening(port) and time.monotonic() < deadline and head.poll() is None:
+            time.sleep(0.5)
+        assert head.poll() is None and _listening(port), "ray start --head did not come up"
+        run = tmp_path / "run"
+        proc = _train(run, "--address", "auto", "--episodes", "8",
+                      env={"RAY_ADDRESS": f"127.0.0.1:{port}"})
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert f"127.0.0.1:{port}" in proc.stderr          # it joined that cluster
+        assert "Started a local Ray instance" not in proc.stderr
+        assert "53727" not in proc.stderr       # no actor handles among restartable constructors' args
+        out = json.loads(proc.stdout)
+        assert out["counters"]["episodes"] >= 8 and out["counters"]["updates"] > 0
+        assert (run / "checkpoints" / "latest.pt").is_file()
+    finally:
+        head.send_signal(signal.SIGTERM)          # --block drains and stops the head's processes
+        try:
+            head.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(head.pid, signal.SIGKILL)
+            head.wait(timeout=10)
+        shutil.rmtree(temp_dir, ignore_errors=True)
+
+
+@pytest.mark.parametrize("fault, component, kept", [
+    ("rollout:3", "rollout-", "final checkpoint written"),
+    ("learner:4", "learner", "the last periodic checkpoint is kept"),
+])
+def test_a_bug_in_an_actor_task_stops_training_cleanly(tmp_path, fault, component, kept):
+    run = tmp_path / "run"
+    flags = ["--episodes", "100000"]
+    if fault.startswith("learner"):
+        # a resumable run: the learner's periodic checkpoint exists before the fault
+        first = _train(run, "--episodes", "8")
+        assert first.returncode == 0, first.stderr[-2000:]
+        flags.append("--resume")
+    before = len((run / "training.jsonl").read_text().splitlines()) if run.exists() else 0
+    proc = _train(run, *flags, env={"SAGMCS_FAULT": fault})
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    error = [line for line in proc.stderr.splitlines() if line.startswith("sagmcs train: error:")]
+    assert len(error) == 1, proc.stderr[-2000:]
+    assert component in error[0] and "InjectedFault" in error[0] and kept in error[0]
+    assert str(run) in error[0]
+    assert proc.stdout == ""                        # no result table for a failed run
+    _, payload = ckpt.load_checkpoint(run / "checkpoints" / "latest.pt")
+    rows = (run / "training.jsonl").read_text().splitlines()
+    if fault.startswith("rollout"):
+        assert payload["counters"]["episodes"] > 0 and len(rows) > before
+        assert payload["counters"]["episodes"] == json.loads(rows[-1])["episode"]
+    else:
+        assert payload["counters"]["episodes"] == 8      # the checkpoint from before the fault
