@@ -30,12 +30,21 @@ class _Rows:
 
     def rates(self, seconds: float) -> dict[str, float]:
         (t0, _), (t1, last) = self.rows[0], self.rows[-1]
-        mid_time, mid = next((t, r) for t, r in self.rows if t >= (t0 + t1) / 2)
+        if len(self.rows) < 3:            # too short to split: the trainer's own loop rates
+            return {"env_steps": last["env_steps"], "updates": last["updates"],
+                    "seconds": seconds, "window_s": 0.0,
+                    "env_steps_per_s": last["env_steps_per_s"], "updates_per_s": last["updates_per_s"]}
+        earlier = self.rows[:-1]
+        mid_time, mid = next((x for x in earlier if x[0] >= (t0 + t1) / 2), earlier[-1])
         window = max(t1 - mid_time, 1e-9)
-        return {"env_steps": last["env_steps"], "updates": last["updates"], "seconds": seconds,
-                "window_s": window,
-                "env_steps_per_s": (last["env_steps"] - mid["env_steps"]) / window,
-                "updates_per_s": (last["updates"] - mid["updates"]) / window}
+        updates = last["updates"] - mid["updates"]
+        out = {"env_steps": last["env_steps"], "updates": last["updates"], "seconds": seconds,
+               "window_s": window, "env_steps_per_s": (last["env_steps"] - mid["env_steps"]) / window,
+               "updates_per_s": updates / window}
+        if "learner_update_s" in last and updates > 0:      # the Ray learner's own timing
+            out["learner_ms_per_update"] = 1e3 * (last["learner_update_s"] - mid["learner_update_s"]) / updates
+            out["learner_busy"] = (last["learner_update_s"] - mid["learner_update_s"]) / window
+        return out
 
 
 def bench_system(cfg, seconds: float, actor_counts=(1, 2)) -> dict:
@@ -105,10 +114,13 @@ def main(argv: list[str]) -> int:
     from rich.table import Table
     table = Table(title=f"system benchmark, preset {report['preset']}, samples per insert "
                         f"{report['samples_per_insert']:.2f} (commit {report['commit']})")
-    for col in ("mode", "env steps/s", "updates/s", "× serial env steps/s", "seconds"):
+    for col in ("mode", "env steps/s", "updates/s", "× serial env steps/s",
+                "learner ms/update (busy)", "seconds"):
         table.add_column(col, justify="right")
     for r in report["runs"]:
+        learner = (f"{r['learner_ms_per_update']:.0f} ({r['learner_busy']:.0%})"
+                   if "learner_ms_per_update" in r else "–")
         table.add_row(r["mode"], f"{r['env_steps_per_s']:,.0f}", f"{r['updates_per_s']:.1f}",
-                      f"{r['speedup_vs_serial']:.2f}", f"{r['seconds']:.0f}")
+                      f"{r['speedup_vs_serial']:.2f}", learner, f"{r['seconds']:.0f}")
     console().print(table)
     return 0

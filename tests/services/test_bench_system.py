@@ -16,6 +16,13 @@ def test_bench_system_smoke():
     assert modes == ["serial", "ray, 1 actor", "ray, 2 actors"]
     assert all(r["env_steps"] > 0 and r["env_steps_per_s"] > 0 for r in report["runs"])
     assert report["samples_per_insert"] == 8 * 8 / 10   # tiny: 8 updates per episode, batch 8, T 10
+    assert all(r["learner_ms_per_update"] > 0 for r in report["runs"][1:] if r["window_s"] > 0)
+
+
+def test_bench_system_bad_actor_count_exit_2():
+    proc = subprocess.run([sys.executable, "-m", "services.cli", "bench", "system", "--actors",
+                           "0"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "--actors" in proc.stderr
 
 
 def test_bench_system_bad_seconds_exit_2():
