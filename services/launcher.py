@@ -27,24 +27,11 @@ from sagmcs.config import Config
 from sagmcs.env.metrics import METRIC_NAMES
 from sagmcs.train.rundir import RunDir
 from sagmcs.train.serial import Counters, TrainResult, episode_seed, with_episodes
+from services.supervision import (ACTOR_ERRORS, Component, TaskFailed, TrainingFailed,
+                                  stop_after_failure)
 
 #: Object store cap of a local cluster (DESIGN §4.6).
 OBJECT_STORE_BYTES = 1_000_000_000
-#: Errors that mean "the actor died" (or is restarting) for a call.
-ACTOR_ERRORS = (ray.exceptions.RayActorError,)
-#: Failed calls in a row after which a component is re-created whatever the error said.
-MAX_FAILURES = 10
-
-
-class TrainingFailed(RuntimeError):
-    """A component raised inside a Ray task (a bug rather than a crash, which is restarted):
-    training stopped; the message names the component, the error and the checkpoint kept."""
-
-
-class _TaskFailed(Exception):
-    def __init__(self, component: "_Component", error: BaseException):
-        super().__init__(component.name)
-        self.component, self.error = component, error
 
 
 @dataclass
@@ -78,54 +65,6 @@ def start_ray(address: str | None = None, num_cpus: int | None = None) -> bool:
         if main_thread:
             signal.signal(signal.SIGINT, previous)
     return True
-
-
-class _Component:
-    """One supervised actor: its handle, last known pid, restarts and consecutive failures."""
-
-    def __init__(self, name: str, make: Callable[[], Any]):
-        self.name, self.make = name, make
-        self.handle = make()
-        self.pid: int | None = None
-        self.restarts = 0
-        self.failures = 0
-        self.recreated = 0
-        self.state = "starting"
-
-    def seen(self, pid: int | None) -> None:
-        if pid is not None and self.pid is not None and pid != self.pid and self.state == "running":
-            self.restarts += 1          # restarted by Ray between two calls of ours
-        if pid is not None:
-            self.pid = pid
-        self.failures = 0
-        self.state = "running"
-
-    def failed(self, exc: BaseException | None = None) -> bool:
-        """Notes a failed call. The first failure of an incident counts one restart (Ray restarts
-        the actor under the same handle); the handle is re-created when Ray gave up on it (an
-        ``ActorDiedError`` again after the first failure, or many failures in a row). Returns True
-        when the handle was re-created."""
-        if self.state != "restarting":
-            self.restarts += 1
-        self.failures += 1
-        self.pid = None
-        self.state = "restarting"
-        died = isinstance(exc, ray.exceptions.ActorDiedError) and \
-            not isinstance(exc, ray.exceptions.ActorUnavailableError)
-        if (died and self.failures >= 2) or self.failures >= MAX_FAILURES:
-            try:
-                ray.kill(self.handle, no_restart=True)
-            except Exception:
-                pass
-            self.handle = self.make()
-            self.failures = 0
-            self.recreated += 1
-            return True
-        return False
-
-    def row(self) -> dict[str, Any]:
-        return {"name": self.name, "state": self.state, "pid": self.pid or 0,
-                "restarts": self.restarts, "recreated": self.recreated}
 
 
 def train_distributed(cfg: Config, run_dir: str | Path, num_actors: int | None = None,
@@ -168,15 +107,15 @@ def train_distributed(cfg: Config, run_dir: str | Path, num_actors: int | None =
         error_buffer = spi * max(E * T, ln.batch_size) * 2.0
 
         store = WeightsStore.remote()
-        shards = [_Component(f"shard-{i}", lambda i=i: ReplayShard.remote(
+        shards = [Component(f"shard-{i}", lambda i=i: ReplayShard.remote(
             cfg, i, capacity, hidden, min_size, spi, error_buffer, seed=ln.seed)) for i in range(S)]
-        learner = _Component("learner", lambda: LearnerActor.remote(
+        learner = Component("learner", lambda: LearnerActor.remote(
             cfg, str(run.path), store, [s.handle for s in shards],
             publish_every or max(1, ln.updates_per_episode),
             resume or run.latest_checkpoint() is not None))    # a re-created learner resumes
-        actors = [_Component(f"rollout-{i}", lambda i=i: RolloutActor.remote(cfg, i))
+        actors = [Component(f"rollout-{i}", lambda i=i: RolloutActor.remote(cfg, i))
                   for i in range(N)]
-        evaluator = _Component("evaluator", lambda: EvaluatorActor.remote(cfg))
+        evaluator = Component("evaluator", lambda: EvaluatorActor.remote(cfg))
         components = [learner, *shards, *actors, evaluator]
         for c, pid in zip(components, ray.get([c.handle.pid.remote() for c in components])):
             c.seen(pid)
@@ -254,14 +193,14 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
             return min(1.0, (time.monotonic() - started) / duration)
         return min(1.0, counters.episodes / target)
 
-    def submit_run(actor: _Component) -> None:
+    def submit_run(actor: Component) -> None:
         nonlocal next_batch
         shard = shards[actors.index(actor) % len(shards)].handle    # client-side routing
         ref = actor.handle.run.remote([episode_seed(ln.seed, next_batch)], progress(), store, shard)
         next_batch += 1
         inflight[ref] = ("run", actor, E)
 
-    def submit(kind: str, c: _Component, ref) -> None:
+    def submit(kind: str, c: Component, ref) -> None:
         inflight[ref] = (kind, c, 0)
 
     def rewire(shard_recreated: bool) -> None:
@@ -297,7 +236,7 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
                 try:
                     out = ray.get(ref)
                 except ray.exceptions.RayTaskError as exc:
-                    raise _TaskFailed(comp, exc) from exc
+                    raise TaskFailed(comp, exc) from exc
                 except ACTOR_ERRORS as exc:
                     recreated = comp.failed(exc)
                     if kind == "run" and not acting_done():
@@ -351,6 +290,7 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
                     if exporter is not None:
                         exporter.update_from_training({"updates": counters.updates,
                                                        "policy_lag": out["policy_lag"],
+                                                       **learner_time,
                                                        "weights_version": counters.weights_version,
                                                        "alpha": alpha, **stats})
                     if any(k == "run" for k, _, _ in inflight.values()):
@@ -383,7 +323,7 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
                 try:
                     save()
                 except ray.exceptions.RayTaskError as exc:
-                    raise _TaskFailed(learner, exc) from exc
+                    raise TaskFailed(learner, exc) from exc
                 except ACTOR_ERRORS:
                     pass          # the learner died: its pending train call reports and restarts it
                 last_save = now
@@ -394,8 +334,8 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
                         inflight.pop(ref)
     except KeyboardInterrupt:
         interrupted = True
-    except _TaskFailed as failed:
-        _stop_after_failure(failed, learner, counters, save)
+    except TaskFailed as failed:
+        stop_after_failure(failed, learner, counters, save)
     # ---------------------------------------------------------------- final publish, checkpoint, eval
     for attempt in range(2):          # a learner that died at the very end is re-created once
         try:
@@ -424,24 +364,6 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
     comps = [c.row() for c in (learner, *shards, *actors, evaluator)]
     return DistributedResult(counters=counters, final=final, history=history,
                              interrupted=interrupted, restarts=restarts(), components=comps)
-
-
-def _stop_after_failure(failed: _TaskFailed, learner: _Component, counters: Counters,
-                        save: Callable[[], None]) -> None:
-    """Writes the final checkpoint (unless the learner itself failed: its state may be half
-    updated, so the last periodic checkpoint stays) and raises :class:`TrainingFailed`."""
-    cause = getattr(failed.error, "cause", None) or failed.error
-    message = f"{failed.component.name} failed: {type(cause).__name__}: {cause}"
-    kept = "the last periodic checkpoint is kept"
-    if failed.component is not learner:
-        try:
-            counters.weights_version = ray.get(learner.handle.publish.remote(), timeout=120)
-            save()
-            kept = "final checkpoint written"
-        except ray.exceptions.RayError:
-            pass
-    raise TrainingFailed(f"{message} ({kept}; training stopped at {counters.episodes} episodes, "
-                         f"{counters.updates} updates)") from None
 
 
 # ------------------------------------------------------------------------------------ CLI

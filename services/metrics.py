@@ -8,7 +8,7 @@ metrics, updated from evaluation records and training stats, served over HTTP.
                                    "replay_size": {"0": 800, "1": 790}, "policy_lag": [0, 1, 3]})
 
 Counters take the service's running totals (``env_steps``, ``episodes``, ``updates``,
-``actor_restarts``) and advance by the difference, so feeding the same totals twice counts
+``actor_restarts``, the learner's seconds updating and waiting) and advance by the difference, so feeding the same totals twice counts
 nothing twice and a total that goes backwards (a fresh run) is ignored.
 """
 
@@ -40,7 +40,9 @@ EVAL_GAUGES = {
 #: training-stats key → metric name (as exposed, with _total), for the counters.
 TRAINING_COUNTERS = {"env_steps": "sagmcs_env_steps_total", "episodes": "sagmcs_episodes_total",
                      "updates": "sagmcs_learner_updates_total",
-                     "actor_restarts": "sagmcs_actor_restarts_total"}
+                     "actor_restarts": "sagmcs_actor_restarts_total",
+                     "learner_update_s": "sagmcs_learner_update_seconds_total",
+                     "learner_wait_s": "sagmcs_learner_wait_seconds_total"}
 
 
 def _number(value: Any) -> float | None:
@@ -80,8 +82,17 @@ class MetricsExporter:
         self.policy_lag = Histogram("sagmcs_policy_lag", "Weights versions between the policy that "
                                     "acted and the learner that trained on the data",
                                     buckets=POLICY_LAG_BUCKETS, registry=r)
+        self.learner_update_seconds = Counter(
+            "sagmcs_learner_update_seconds", "Seconds the learner spent in gradient updates "
+            "(its rate is the learner's busy share: near 1 means learning is the bottleneck)",
+            registry=r)
+        self.learner_wait_seconds = Counter(
+            "sagmcs_learner_wait_seconds", "Seconds the learner waited for replay batches "
+            "(rate limiter, empty or restarting shards)", registry=r)
         self._counters = {"env_steps": self.env_steps, "episodes": self.episodes,
-                          "updates": self.updates, "actor_restarts": self.actor_restarts}
+                          "updates": self.updates, "actor_restarts": self.actor_restarts,
+                          "learner_update_s": self.learner_update_seconds,
+                          "learner_wait_s": self.learner_wait_seconds}
         self._totals = {k: 0.0 for k in self._counters}
         self._gauges = {"loss": self.learner_loss, "alpha": self.learner_alpha,
                         "entropy": self.policy_entropy, "weights_version": self.weights_version}
@@ -103,8 +114,8 @@ class MetricsExporter:
         """Updates from a training-stats mapping; every key is optional:
 
         - ``loss``, ``alpha``, ``entropy``, ``weights_version``: gauges;
-        - ``env_steps``, ``episodes`` (or ``episode``), ``updates``, ``actor_restarts``: running
-          totals for the counters;
+        - ``env_steps``, ``episodes`` (or ``episode``), ``updates``, ``actor_restarts``,
+          ``learner_update_s``, ``learner_wait_s``: running totals for the counters;
         - ``replay_size``: an int (one shard, "0") or a mapping shard → size;
         - ``policy_lag``: an iterable of lags (versions) to observe.
         """

@@ -14,7 +14,7 @@ from prometheus_client.parser import text_string_to_metric_families
 from sagmcs.train.rundir import read_jsonl
 from services.metrics import METRIC_FAMILIES, POLICY_LAG_BUCKETS, MetricsExporter
 
-REQUIRED = {  # DESIGN §4.4, name as exposed → type
+REQUIRED = {  # DESIGN §4.4 and the learner's time, name as exposed → type
     "sagmcs_eval_cfe": "gauge", "sagmcs_eval_coverage": "gauge", "sagmcs_eval_fairness": "gauge",
     "sagmcs_eval_energy": "gauge", "sagmcs_eval_episode_reward": "gauge",
     "sagmcs_env_steps_total": "counter", "sagmcs_episodes_total": "counter",
@@ -22,6 +22,7 @@ REQUIRED = {  # DESIGN §4.4, name as exposed → type
     "sagmcs_learner_alpha": "gauge", "sagmcs_policy_entropy": "gauge",
     "sagmcs_replay_size": "gauge", "sagmcs_weights_version": "gauge",
     "sagmcs_policy_lag": "histogram", "sagmcs_actor_restarts_total": "counter",
+    "sagmcs_learner_update_seconds_total": "counter", "sagmcs_learner_wait_seconds_total": "counter",
 }
 
 
@@ -99,7 +100,13 @@ def test_counters_follow_totals(exporter):
     exporter.update_from_training({"env_steps": 100, "episode": 10, "updates": 5})   # no change
     exporter.update_from_training({"env_steps": 50})                                 # backwards
     exporter.update_from_training({"env_steps": 160, "updates": float("nan"), "loss": "x"})
+    exporter.update_from_training({"learner_update_s": 2.5, "learner_wait_s": 0.25})
+    exporter.update_from_training({"learner_update_s": 4.0, "learner_wait_s": 0.25})
     fams = families(scrape(port))
+    assert samples(fams["sagmcs_learner_update_seconds_total"])[
+        ("sagmcs_learner_update_seconds_total", ())] == 4.0
+    assert samples(fams["sagmcs_learner_wait_seconds_total"])[
+        ("sagmcs_learner_wait_seconds_total", ())] == 0.25
     assert samples(fams["sagmcs_env_steps_total"])[("sagmcs_env_steps_total", ())] == 160
     assert samples(fams["sagmcs_episodes_total"])[("sagmcs_episodes_total", ())] == 10
     assert samples(fams["sagmcs_learner_updates_total"])[("sagmcs_learner_updates_total", ())] == 5
@@ -125,7 +132,8 @@ def test_promtool_check_metrics(exporter):
     exporter.update_from_training({"env_steps": 10, "episodes": 1, "updates": 2, "loss": 0.1,
                                    "alpha": 0.2, "entropy": 1.5, "weights_version": 2,
                                    "replay_size": {"0": 5, "1": 6}, "policy_lag": [0, 2],
-                                   "actor_restarts": 1})
+                                   "actor_restarts": 1, "learner_update_s": 1.5,
+                                   "learner_wait_s": 0.1})
     exporter.update_from_evaluation({m: {"mean": 0.5, "std": 0.1}
                                      for m in ("reward", "cfe", "coverage", "fairness", "energy")})
     text = scrape(exporter.start_http())
