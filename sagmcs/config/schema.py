@@ -201,6 +201,8 @@ class LearningConfig:
     """Initial exploration ε."""
     epsilon_end: float = 0.05
     """Final ε for the deterministic variants."""
+    epsilon_soft_floor: float = 0.0
+    """ε the stochastic policies (soft-Q, MAAC) decay to at the end of training (the paper: 0)."""
     epsilon_decay_fraction: float = 0.6
     """Fraction of training over which ε decays."""
     seed: int = 0

@@ -91,7 +91,8 @@ def validate(cfg: Config) -> None:
         _positive_int(ln, "learning", name)
     _check(ln.precision in ("fp32", "bf16"), "learning.precision",
            f"must be fp32 or bf16, got {ln.precision!r}")
-    for name in ("target_entropy_fraction", "epsilon_start", "epsilon_end", "epsilon_decay_fraction"):
+    for name in ("target_entropy_fraction", "epsilon_start", "epsilon_end", "epsilon_soft_floor",
+                 "epsilon_decay_fraction"):
         _fraction(ln, "learning", name)
 
     rp = cfg.replay

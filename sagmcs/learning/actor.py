@@ -48,7 +48,7 @@ class NetworkActor(Policy):
             return
         ln = self.cfg.learning
         if self.soft or self.kind == "maac":
-            self.epsilon = schedules.epsilon_soft(progress, ln.epsilon_start)
+            self.epsilon = schedules.epsilon_soft(progress, ln.epsilon_start, ln.epsilon_soft_floor)
         else:
             self.epsilon = schedules.epsilon_greedy(progress, ln.epsilon_start, ln.epsilon_end,
                                                     ln.epsilon_decay_fraction)

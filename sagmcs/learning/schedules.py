@@ -10,10 +10,12 @@ import numpy as np
 DECAY_RATE = 5.0
 
 
-def epsilon_soft(progress: float, start: float) -> float:
-    """ε-multinomial: starts at ``start`` and decays exponentially to 0 at the end of training."""
+def epsilon_soft(progress: float, start: float, floor: float = 0.0) -> float:
+    """ε-multinomial: starts at ``start`` and decays exponentially to ``floor`` (the paper: 0) at
+    the end of training."""
     p = min(max(progress, 0.0), 1.0)
-    return start * (math.exp(-DECAY_RATE * p) - math.exp(-DECAY_RATE)) / (1 - math.exp(-DECAY_RATE))
+    shape = (math.exp(-DECAY_RATE * p) - math.exp(-DECAY_RATE)) / (1 - math.exp(-DECAY_RATE))
+    return floor + (start - floor) * shape
 
 
 def epsilon_greedy(progress: float, start: float, end: float, decay_fraction: float) -> float:

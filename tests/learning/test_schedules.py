@@ -14,6 +14,12 @@ def test_soft_epsilon_decays_from_start_to_zero():
     assert values[0] - values[1] > 10 * (values[-2] - values[-1])
 
 
+def test_soft_epsilon_decays_to_its_floor():
+    values = [schedules.epsilon_soft(p, 0.9, 0.05) for p in np.linspace(0, 1, 11)]
+    assert values[0] == pytest.approx(0.9) and values[-1] == pytest.approx(0.05)
+    assert all(a > b > 0.05 for a, b in zip(values[:-2], values[1:-1]))
+
+
 def test_greedy_epsilon_reaches_end_at_decay_fraction():
     assert schedules.epsilon_greedy(0.0, 0.9, 0.05, 0.6) == pytest.approx(0.9)
     assert schedules.epsilon_greedy(0.6, 0.9, 0.05, 0.6) == pytest.approx(0.05)
