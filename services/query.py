@@ -58,6 +58,7 @@ def _target(text: str) -> str:
 
 
 def _positive(text: str) -> int:
+    # sagmcs.cli.common.positive_int's twin: importing sagmcs.cli would pull torch into the client
     try:
         value = int(text)
     except ValueError:
