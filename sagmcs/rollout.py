@@ -10,7 +10,8 @@ import numpy as np
 from sagmcs.config import Config
 from sagmcs.core import Policy
 from sagmcs.env.batched import SagMcsEnv
-from sagmcs.env.metrics import METRIC_NAMES
+from sagmcs.env.metrics import DIAGNOSTIC_NAMES, METRIC_NAMES
+from sagmcs.seeds import check_eval_seed
 
 #: Episodes stepped together in one batched env.
 MAX_BATCH = 64
@@ -19,7 +20,8 @@ MAX_BATCH = 64
 def evaluate_policy(cfg: Config, make_policy: Callable[[SagMcsEnv], Policy], episodes: int,
                     seed: int, dropout: float | None = None, recorder_factory=None,
                     on_step: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
-    """Final metrics of ``episodes`` episodes, (episodes,) arrays keyed by METRIC_NAMES.
+    """Final metrics of ``episodes`` episodes, (episodes,) arrays keyed by METRIC_NAMES and
+    DIAGNOSTIC_NAMES.
 
     Episodes run in batches of at most MAX_BATCH envs; batch b is seeded with ``seed + b``, so the
     same seed gives the same episodes. ``recorder_factory(env)`` is called with the first batch's
@@ -27,10 +29,11 @@ def evaluate_policy(cfg: Config, make_policy: Callable[[SagMcsEnv], Policy], epi
     ``on_step(n)`` is told after every batched step how many env steps it advanced."""
     if episodes < 1:
         raise ValueError(f"episodes: expected an integer >= 1, got {episodes}")
+    check_eval_seed(seed, -(-episodes // MAX_BATCH))
     env_cfg = cfg.env if dropout is None else replace(cfg.env, comm_dropout=float(dropout))
     if not 0.0 <= env_cfg.comm_dropout <= 1.0:
         raise ValueError(f"dropout: must be a probability in [0, 1], got {env_cfg.comm_dropout}")
-    results = {k: [] for k in METRIC_NAMES}
+    results = {k: [] for k in METRIC_NAMES + DIAGNOSTIC_NAMES}
     done, batch = 0, 0
     while done < episodes:
         n = min(MAX_BATCH, episodes - done)
@@ -48,7 +51,7 @@ def evaluate_policy(cfg: Config, make_policy: Callable[[SagMcsEnv], Policy], epi
                 rec.record(info)
             if on_step is not None:
                 on_step(n)
-        for k in METRIC_NAMES:
+        for k in results:
             results[k].append(info["final_metrics"][k])
         done += n
         batch += 1

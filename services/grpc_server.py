@@ -43,6 +43,9 @@ from services.run_source import COUNTER_NAMES, EvaluationSource, NotReady, RunDi
 SERVICE_NAME = pb.DESCRIPTOR.services_by_name["Evaluator"].full_name
 #: Metric names of an evaluation, in Table 1's order (the fields of ``sagmcs.v1.Metrics``).
 METRIC_NAMES = tuple(f.name for f in pb.Metrics.DESCRIPTOR.fields)
+#: Behaviour diagnostics of an evaluation (the fields of ``sagmcs.v1.Diagnostics``, the names of
+#: ``sagmcs.env.metrics.DIAGNOSTIC_NAMES``).
+DIAGNOSTIC_NAMES = tuple(f.name for f in pb.Diagnostics.DESCRIPTOR.fields)
 #: Methods a bearer token does not guard (liveness probes must work without it).
 UNGUARDED_PREFIXES = ("/grpc.health.v1.Health/",)
 #: Most evaluations one ListEvaluations answer holds.
@@ -65,11 +68,18 @@ def metrics_to_proto(record: dict[str, Any]) -> pb.Metrics:
     return pb.Metrics(**{name: _metric(record, name) for name in METRIC_NAMES})
 
 
+def diagnostics_to_proto(record: dict[str, Any]) -> pb.Diagnostics:
+    """The diagnostics of an evaluation record; a key the record lacks (an older record) gives an
+    empty Metric."""
+    return pb.Diagnostics(**{name: _metric(record, name) for name in DIAGNOSTIC_NAMES})
+
+
 def evaluation_to_proto(record: dict[str, Any], index: int) -> pb.Evaluation:
     return pb.Evaluation(index=index, step=int(record.get("step", 0)),
                          episode=int(record.get("episode", 0)), updates=int(record.get("updates", 0)),
                          weights_version=int(record.get("weights_version", 0)),
-                         time=float(record.get("time", 0.0)), metrics=metrics_to_proto(record))
+                         time=float(record.get("time", 0.0)), metrics=metrics_to_proto(record),
+                         diagnostics=diagnostics_to_proto(record))
 
 
 def status_to_proto(status: dict[str, Any]) -> pb.GetStatusResponse:
@@ -236,7 +246,8 @@ class EvaluatorServicer(pb_grpc.EvaluatorServicer):
             metrics=metrics_to_proto(record), weights_version=int(record.get("weights_version", 0)),
             updates=int(record.get("updates", 0)), episodes=int(record.get("episodes", request.episodes)),
             seed=int(record.get("seed", seed or 0)),
-            comm_dropout=float(record.get("comm_dropout", dropout or 0.0)), seconds=seconds)
+            comm_dropout=float(record.get("comm_dropout", dropout or 0.0)), seconds=seconds,
+            diagnostics=diagnostics_to_proto(record))
 
 
 # ------------------------------------------------------------------------------ bearer token
@@ -360,4 +371,4 @@ def serve(source: EvaluationSource, host: str = "127.0.0.1", port: int = 0,
 
 
 __all__ = ["EvaluationSource", "RunDirSource", "EvaluatorServicer", "BearerTokenInterceptor",
-           "TlsConfig", "NotReady", "serve", "SERVICE_NAME", "METRIC_NAMES"]
+           "TlsConfig", "NotReady", "serve", "SERVICE_NAME", "METRIC_NAMES", "DIAGNOSTIC_NAMES"]

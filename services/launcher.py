@@ -24,9 +24,10 @@ from typing import Any, Callable
 import ray
 
 from sagmcs.config import Config
-from sagmcs.env.metrics import METRIC_NAMES
+from sagmcs.env.metrics import DIAGNOSTIC_NAMES, METRIC_NAMES
+from sagmcs.seeds import episode_seed
 from sagmcs.train.rundir import RunDir
-from sagmcs.train.serial import Counters, TrainResult, episode_seed, with_episodes
+from sagmcs.train.serial import Counters, TrainResult, with_episodes
 from services.supervision import (ACTOR_ERRORS, Component, TaskFailed, TrainingFailed,
                                   stop_after_failure)
 
@@ -359,7 +360,7 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
             if out is not None:
                 evaluation_record(out)
         if history:
-            final = {k: history[-1][k] for k in METRIC_NAMES}
+            final = {k: history[-1][k] for k in METRIC_NAMES + DIAGNOSTIC_NAMES if k in history[-1]}
         save()
     comps = [c.row() for c in (learner, *shards, *actors, evaluator)]
     return DistributedResult(counters=counters, final=final, history=history,

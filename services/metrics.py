@@ -37,6 +37,21 @@ EVAL_GAUGES = {
                                              "over the episodes of the latest evaluation"),
 }
 
+#: metric name → (evaluation record key, help) of the behaviour-diagnostic gauges (set only from a
+#: record that has the key: older records have no diagnostics).
+EVAL_DIAGNOSTIC_GAUGES = {
+    "sagmcs_eval_drained_share": ("drained_share", "Share of UAV-steps begun with an empty "
+                                                   "battery, mean over the episodes of the latest "
+                                                   "evaluation"),
+    "sagmcs_eval_station_visits": ("station_visits", "Arrivals at a charging station per UAV and "
+                                                     "episode, mean over the episodes of the "
+                                                     "latest evaluation"),
+    "sagmcs_eval_collisions": ("collisions", "Collisions per UAV and episode, mean over the "
+                                             "episodes of the latest evaluation"),
+}
+#: The ``term`` label values of ``sagmcs_eval_reward_term`` (evaluation record keys).
+REWARD_TERMS = ("r_self", "r_swarm", "r_charge", "r_energy", "shaping")
+
 #: training-stats key → metric name (as exposed, with _total), for the counters.
 TRAINING_COUNTERS = {"env_steps": "sagmcs_env_steps_total", "episodes": "sagmcs_episodes_total",
                      "updates": "sagmcs_learner_updates_total",
@@ -52,6 +67,13 @@ def _number(value: Any) -> float | None:
     return value if math.isfinite(value) else None
 
 
+def _eval_mean(record: Mapping[str, Any], key: str) -> float | None:
+    value = record.get(key)
+    if value is None and isinstance(record.get("metrics"), Mapping):
+        value = record["metrics"].get(key)
+    return _number(value.get("mean")) if isinstance(value, Mapping) else _number(value)
+
+
 class MetricsExporter:
     """The service's metrics on their own registry (never the process-global one)."""
 
@@ -61,6 +83,13 @@ class MetricsExporter:
         self._lock = threading.Lock()
         self.eval_gauges = {name: Gauge(name, help_text, registry=r)
                             for name, (_, help_text) in EVAL_GAUGES.items()}
+        self.eval_diagnostic_gauges = {name: Gauge(name, help_text, registry=r)
+                                       for name, (_, help_text) in EVAL_DIAGNOSTIC_GAUGES.items()}
+        self.eval_reward_term = Gauge("sagmcs_eval_reward_term", "Mean per UAV and step of a "
+                                      "reward term, mean over the episodes of the latest "
+                                      "evaluation", ["term"], registry=r)
+        for term in REWARD_TERMS:   # every term is exposed from the start, like the other gauges
+            self.eval_reward_term.labels(term=term)
         self.learner_loss = Gauge("sagmcs_learner_loss", "Loss of the latest learner update "
                                   "(soft-Q TD loss, or the critic loss for MAAC)", registry=r)
         self.learner_alpha = Gauge("sagmcs_learner_alpha", "Entropy temperature alpha of the "
@@ -101,14 +130,16 @@ class MetricsExporter:
     # ------------------------------------------------------------------ updates
     def update_from_evaluation(self, record: Mapping[str, Any]) -> None:
         """Sets the ``sagmcs_eval_*`` gauges from an evaluation record ({"mean", "std"} per
-        metric, as in ``evaluations.jsonl``; a bare number is taken as the mean)."""
-        for name, (key, _) in EVAL_GAUGES.items():
-            value = record.get(key)
-            if value is None and isinstance(record.get("metrics"), Mapping):
-                value = record["metrics"].get(key)
-            mean = _number(value.get("mean")) if isinstance(value, Mapping) else _number(value)
+        metric and diagnostic, as in ``evaluations.jsonl``; a bare number is taken as the mean).
+        A key the record lacks (a diagnostic of an older record) leaves its gauge as it was."""
+        gauges = [(self.eval_gauges[name], key) for name, (key, _) in EVAL_GAUGES.items()]
+        gauges += [(self.eval_diagnostic_gauges[name], key)
+                   for name, (key, _) in EVAL_DIAGNOSTIC_GAUGES.items()]
+        gauges += [(self.eval_reward_term.labels(term=term), term) for term in REWARD_TERMS]
+        for gauge, key in gauges:
+            mean = _eval_mean(record, key)
             if mean is not None:
-                self.eval_gauges[name].set(mean)
+                gauge.set(mean)
 
     def update_from_training(self, stats: Mapping[str, Any]) -> None:
         """Updates from a training-stats mapping; every key is optional:
@@ -179,6 +210,7 @@ class MetricsExporter:
 #: Every metric family the exporter exposes, name → type (as the text format names them).
 METRIC_FAMILIES = {
     **{name: "gauge" for name in EVAL_GAUGES},
+    **{name: "gauge" for name in EVAL_DIAGNOSTIC_GAUGES}, "sagmcs_eval_reward_term": "gauge",
     "sagmcs_learner_loss": "gauge", "sagmcs_learner_alpha": "gauge",
     "sagmcs_policy_entropy": "gauge", "sagmcs_weights_version": "gauge",
     "sagmcs_replay_size": "gauge",
@@ -186,4 +218,4 @@ METRIC_FAMILIES = {
     "sagmcs_policy_lag": "histogram",
 }
 
-__all__ = ["MetricsExporter", "METRIC_FAMILIES", "POLICY_LAG_BUCKETS"]
+__all__ = ["MetricsExporter", "METRIC_FAMILIES", "POLICY_LAG_BUCKETS", "REWARD_TERMS"]

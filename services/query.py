@@ -6,6 +6,8 @@
     python -m services.query watch    --target 127.0.0.1:50051 [--count N] [--include-latest]
     python -m services.query evaluate --target 127.0.0.1:50051 --episodes 8 [--seed S] [--dropout P]
 
+Tables show the metrics and, below them, the behaviour diagnostics (drained share, station visits,
+collisions, mean reward terms); ``--json`` has both, flat, as in ``evaluations.jsonl``.
 Common options: ``--json`` (one JSON object; ``watch`` prints one per line), ``--token T`` (or
 ``$SAGMCS_TOKEN``), ``--tls`` / ``--tls-ca FILE``, ``--timeout SECONDS``.
 Exit status: 0 done, 1 one line when the server cannot be reached or answers with an error,
@@ -27,6 +29,19 @@ from services.api import evaluator_pb2_grpc as pb_grpc
 
 PROG = "sagmcs query"
 METRIC_NAMES = tuple(f.name for f in pb.Metrics.DESCRIPTOR.fields)
+#: Behaviour diagnostics of an evaluation (the fields of ``sagmcs.v1.Diagnostics``).
+DIAGNOSTIC_NAMES = tuple(f.name for f in pb.Diagnostics.DESCRIPTOR.fields)
+#: Column titles of the diagnostics in the tables (reward terms: their mean per UAV-step).
+DIAGNOSTIC_TITLES = {"drained_share": "drained", "station_visits": "station visits",
+                     "collisions": "collisions", "r_self": "r_self", "r_swarm": "r_swarm",
+                     "r_charge": "r_charge", "r_energy": "r_energy", "shaping": "shaping"}
+#: What a diagnostic counts, as the tables say it.
+DIAGNOSTIC_UNITS = {"drained_share": "share of UAV-steps begun with an empty battery",
+                    "station_visits": "per UAV-episode", "collisions": "per UAV-episode",
+                    **{k: "reward term per UAV-step" for k in ("r_self", "r_swarm", "r_charge",
+                                                               "r_energy", "shaping")}}
+DIAGNOSTICS_NOTE = ("drained: UAV-steps begun with an empty battery; station visits, collisions: "
+                    "per UAV-episode; r_*, shaping: per UAV-step")
 COUNTER_NAMES = tuple(f.name for f in pb.Counters.DESCRIPTOR.fields)
 #: Deadline of an on-demand evaluation when --timeout is not given.
 EVALUATE_TIMEOUT_S = 600.0
@@ -112,15 +127,20 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
 
 # ------------------------------------------------------------------------------ conversions
 
-def _metrics_dict(metrics: pb.Metrics) -> dict[str, dict[str, float]]:
-    return {k: {"mean": getattr(metrics, k).mean, "std": getattr(metrics, k).std}
-            for k in METRIC_NAMES}
+def _metrics_dict(metrics: pb.Metrics | pb.Diagnostics,
+                  names: tuple[str, ...] = METRIC_NAMES) -> dict[str, dict[str, float]]:
+    return {k: {"mean": getattr(metrics, k).mean, "std": getattr(metrics, k).std} for k in names}
+
+
+def _diagnostics_dict(diagnostics: pb.Diagnostics) -> dict[str, dict[str, float]]:
+    return _metrics_dict(diagnostics, DIAGNOSTIC_NAMES)
 
 
 def evaluation_dict(e: pb.Evaluation) -> dict[str, Any]:
     """An evaluation in the shape of an ``evaluations.jsonl`` line (plus its index)."""
     return {"index": e.index, "step": e.step, "episode": e.episode, "updates": e.updates,
-            "weights_version": e.weights_version, "time": e.time, **_metrics_dict(e.metrics)}
+            "weights_version": e.weights_version, "time": e.time, **_metrics_dict(e.metrics),
+            **_diagnostics_dict(e.diagnostics)}
 
 
 def status_dict(s: pb.GetStatusResponse) -> dict[str, Any]:
@@ -133,7 +153,7 @@ def status_dict(s: pb.GetStatusResponse) -> dict[str, Any]:
 def evaluate_dict(r: pb.EvaluateResponse) -> dict[str, Any]:
     return {"weights_version": r.weights_version, "updates": r.updates, "episodes": r.episodes,
             "seed": r.seed, "comm_dropout": r.comm_dropout, "seconds": r.seconds,
-            **_metrics_dict(r.metrics)}
+            **_metrics_dict(r.metrics), **_diagnostics_dict(r.diagnostics)}
 
 
 # ------------------------------------------------------------------------------ output
@@ -147,6 +167,14 @@ def _fmt(m: dict[str, float]) -> str:
     return f"{m['mean']:.3f} ± {m['std']:.3f}"
 
 
+def _fmt_diagnostic(name: str, value: float, signed: bool = True) -> str:
+    if name == "drained_share":
+        return f"{100 * value:.1f}%"
+    if name in ("station_visits", "collisions"):
+        return f"{value:.2f}"
+    return f"{value:+.4f}" if signed else f"{value:.4f}"
+
+
 def _evaluations_table(title: str, rows: list[dict[str, Any]]):
     from rich.table import Table
     table = Table(title=title)
@@ -158,6 +186,25 @@ def _evaluations_table(title: str, rows: list[dict[str, Any]]):
         table.add_row(str(r["index"]), str(r["updates"]), str(r["weights_version"]), str(r["step"]),
                       *(_fmt(r[k]) for k in METRIC_NAMES))
     return table
+
+
+def _diagnostics_table(rows: list[dict[str, Any]]):
+    """The means of the diagnostics, one row per evaluation (their std is in --json)."""
+    from rich.table import Table
+    table = Table(title="behaviour diagnostics (means)", caption=DIAGNOSTICS_NOTE)
+    for col in ("#", "updates", *(DIAGNOSTIC_TITLES.get(k, k) for k in DIAGNOSTIC_NAMES)):
+        table.add_column(col, justify="right")
+    for r in rows:
+        table.add_row(str(r["index"]), str(r["updates"]),
+                      *(_fmt_diagnostic(k, r[k]["mean"]) for k in DIAGNOSTIC_NAMES))
+    return table
+
+
+def _print_evaluations(title: str, rows: list[dict[str, Any]]) -> None:
+    con = _console()
+    con.print(_evaluations_table(title, rows))
+    if rows:
+        con.print(_diagnostics_table(rows))
 
 
 def _print_status(d: dict[str, Any]) -> None:
@@ -186,7 +233,18 @@ def _print_evaluate(d: dict[str, Any]) -> None:
     for name in METRIC_NAMES:
         table.add_column(name, justify="right")
     table.add_row(*(_fmt(d[k]) for k in METRIC_NAMES))
-    _console().print(table)
+    diagnostics = Table(title="behaviour diagnostics")
+    for col, justify in (("diagnostic", "left"), ("mean", "right"), ("std", "right"),
+                         ("unit", "left")):
+        diagnostics.add_column(col, justify=justify)
+    for name in DIAGNOSTIC_NAMES:
+        diagnostics.add_row(DIAGNOSTIC_TITLES.get(name, name),
+                            _fmt_diagnostic(name, d[name]["mean"]),
+                            _fmt_diagnostic(name, d[name]["std"], signed=False),
+                            DIAGNOSTIC_UNITS.get(name, ""))
+    con = _console()
+    con.print(table)
+    con.print(diagnostics)
 
 
 def _print_json(obj: Any) -> None:
@@ -232,8 +290,7 @@ def run(args) -> int:
         elif cmd == "latest":
             d = evaluation_dict(stub.GetLatestEvaluation(pb.GetLatestEvaluationRequest(),
                                                          timeout=timeout, metadata=metadata))
-            _print_json(d) if args.json else _console().print(
-                _evaluations_table("latest evaluation", [d]))
+            _print_json(d) if args.json else _print_evaluations("latest evaluation", [d])
         elif cmd == "history":
             req = pb.ListEvaluationsRequest(limit=args.limit)
             if args.since_updates is not None:
@@ -243,8 +300,7 @@ def run(args) -> int:
             if args.json:
                 _print_json({"total": resp.total, "evaluations": rows})
             else:
-                _console().print(_evaluations_table(
-                    f"evaluations ({len(rows)} of {resp.total})", rows))
+                _print_evaluations(f"evaluations ({len(rows)} of {resp.total})", rows)
         elif cmd == "evaluate":
             req = pb.EvaluateRequest(episodes=args.episodes)
             if args.seed is not None:
@@ -267,7 +323,10 @@ def run(args) -> int:
                     _print_json(d)
                 else:
                     print(f"#{d['index']} updates {d['updates']} version {d['weights_version']}: "
-                          + ", ".join(f"{k} {_fmt(d[k])}" for k in METRIC_NAMES), flush=True)
+                          + ", ".join(f"{k} {_fmt(d[k])}" for k in METRIC_NAMES) + "; "
+                          + ", ".join(f"{DIAGNOSTIC_TITLES[k]} {_fmt_diagnostic(k, d[k]['mean'])}"
+                                      for k in ("drained_share", "station_visits", "collisions")),
+                          flush=True)
                 received += 1
                 if args.count is not None and received >= args.count:
                     break

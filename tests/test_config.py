@@ -89,3 +89,43 @@ def test_missing_file_and_unknown_preset():
         load_config("no-such-file.yaml")
     with pytest.raises(ConfigError, match="unknown preset"):
         preset("huge")
+
+
+@pytest.mark.parametrize("overrides,field", [
+    (["reward.energy_factor=sometimes"], "reward.energy_factor"),
+    (["reward.battery_potential=-1"], "reward.battery_potential"),
+    (["reward.station_potential=-0.5"], "reward.station_potential"),
+    (["reward.need_threshold=0"], "reward.need_threshold"),
+    (["reward.need_threshold=1.5"], "reward.need_threshold"),
+    (["reward.shaping_discount=1.5"], "reward.shaping_discount"),
+    # shaping on: the discount must be learning.gamma (0.99 on paper)
+    (["reward.battery_potential=1", "reward.shaping_discount=0.9"], "reward.shaping_discount"),
+    (["reward.station_potential=1", "reward.shaping_discount=0.95"], "reward.shaping_discount"),
+    (["reward.battery_potential=1", "learning.gamma=0.9"], "reward.shaping_discount"),
+    (["learning.explore_to_station_below=1.5"], "learning.explore_to_station_below"),
+    (["learning.explore_to_station_below=-0.1"], "learning.explore_to_station_below"),
+])
+def test_invalid_reward_shaping_values_name_the_field(overrides, field):
+    with pytest.raises(ConfigError) as err:
+        load_config("paper", overrides)
+    message = str(err.value)
+    assert message.startswith(field + ":") and "\n" not in message
+
+
+def test_shaping_discount_must_match_gamma_only_when_shaping_is_on():
+    # small has learning.gamma = 0.95 and the default shaping_discount 0.99: fine while shaping is off
+    cfg = load_config("small")
+    assert cfg.learning.gamma != cfg.reward.shaping_discount
+    with pytest.raises(ConfigError, match=r"^reward\.shaping_discount: .*learning\.gamma"):
+        load_config("small", ["reward.battery_potential=20"])
+    cfg = load_config("small", ["reward.battery_potential=20", "reward.station_potential=5",
+                                "reward.need_threshold=1.0", "reward.shaping_discount=0.95",
+                                "reward.energy_factor=positive",
+                                "learning.explore_to_station_below=0.3"])
+    assert cfg.reward.battery_potential == 20 and cfg.reward.shaping_discount == 0.95
+    assert cfg.reward.energy_factor == "positive"
+    assert cfg.learning.explore_to_station_below == 0.3
+    # the new defaults are the paper's (no shaping, 1/e everywhere, uniform exploration)
+    d = load_config("paper")
+    assert (d.reward.energy_factor, d.reward.battery_potential, d.reward.station_potential,
+            d.learning.explore_to_station_below) == ("all", 0.0, 0.0, 0.0)

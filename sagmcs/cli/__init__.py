@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from sagmcs.cli import env_commands, train_commands
+from sagmcs.cli import compare_commands, env_commands, train_commands
 from sagmcs.cli.common import UsageError, add_config_args, int_list, positive_int
 from sagmcs.config import ConfigError
 
@@ -46,6 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=env_commands.cmd_config_show)
 
     train_commands.add_parsers(sub)
+    compare_commands.add_parsers(sub)
     return parser
 
 

@@ -45,16 +45,23 @@ def console(stderr: bool = False):
     return Console(stderr=stderr, width=None if stream.isatty() else 120)
 
 
+#: Diagnostics shown next to the metrics when every row has them: (key, column title).
+TABLE_DIAGNOSTICS = (("drained_share", "drained"), ("station_visits", "visits/UAV"))
+
+
 def metrics_table(title: str, rows: list[tuple[str, dict]]):
     from rich.table import Table
     from sagmcs.env.metrics import METRIC_NAMES
     table = Table(title=title)
     table.add_column("")
+    extra = [(k, t) for k, t in TABLE_DIAGNOSTICS if all(k in summary for _, summary in rows)]
     for name in METRIC_NAMES:
         table.add_column(name, justify="right")
+    for _, column in extra:
+        table.add_column(column, justify="right")
     for label, summary in rows:
         table.add_row(label, *(f"{summary[k]['mean']:.3f} ± {summary[k]['std']:.3f}"
-                               for k in METRIC_NAMES))
+                               for k in METRIC_NAMES + tuple(k for k, _ in extra)))
     return table
 
 

@@ -149,6 +149,20 @@ class RewardConfig:
     """p_u subtracted on a collision."""
     drained_penalty: float = 1.0
     """Extra punishment per step with an empty battery."""
+    energy_factor: str = "all"
+    """Where eq. 21's 1/e applies: ``all`` (as written) or ``positive`` (only to a positive live
+    reward, so searching for PoIs costs no more than hovering in empty space)."""
+    battery_potential: float = 0.0
+    """w_b of the potential Φ_b = −w_b·(1 − φ) for shaping (0 = off, as the paper); see
+    :func:`sagmcs.env.reward.shaping_potential`."""
+    station_potential: float = 0.0
+    """w_s of the potential Φ_s = −w_s·need(φ)·θ, θ the normalised distance to the nearest
+    station, need(φ) = clip(1 − φ/need_threshold, 0, 1) (0 = off)."""
+    need_threshold: float = 0.5
+    """Battery φ below which Φ_s starts to pull a UAV toward a station."""
+    shaping_discount: float = 0.99
+    """γ of the shaping term F = γ·Φ(s') − Φ(s); must equal learning.gamma when shaping is on, so
+    the shaped task keeps the optimal policy of the unshaped one (Ng et al. 1999)."""
 
 
 @dataclass(frozen=True)
@@ -211,6 +225,9 @@ class LearningConfig:
     """Rewards are multiplied by this in the loss (targets keep a CPU-friendly magnitude)."""
     precision: str = "fp32"
     """Learner arithmetic: fp32 (the reference) or bf16 (CPU autocast for the networks)."""
+    explore_to_station_below: float = 0.0
+    """Battery φ below which an exploratory (ε) action flies toward the nearest station at full
+    thrust instead of being uniform (0 = off, as the paper). Uses the agent's own observation."""
 
 
 @dataclass(frozen=True)

@@ -70,6 +70,18 @@ def validate(cfg: Config) -> None:
 
     for name in ("eta_self", "eta_swarm", "charge_bonus", "collision_penalty", "drained_penalty"):
         _positive(cfg.reward, "reward", name, strict=False)
+    rw = cfg.reward
+    _check(rw.energy_factor in ("all", "positive"), "reward.energy_factor",
+           f"must be all or positive, got {rw.energy_factor!r}")
+    for name in ("battery_potential", "station_potential"):
+        _positive(rw, "reward", name, strict=False)
+    _check(0.0 < rw.need_threshold <= 1.0, "reward.need_threshold",
+           f"must be in (0, 1], got {rw.need_threshold}")
+    _fraction(rw, "reward", "shaping_discount")
+    if rw.battery_potential > 0 or rw.station_potential > 0:
+        _check(rw.shaping_discount == cfg.learning.gamma, "reward.shaping_discount",
+               f"must equal learning.gamma ({cfg.learning.gamma}) when shaping is on, got "
+               f"{rw.shaping_discount}")
 
     for name in ("drag_coefficient", "front_area", "air_density", "weight", "width",
                  "hover_speed", "hover_extra"):
@@ -92,7 +104,7 @@ def validate(cfg: Config) -> None:
     _check(ln.precision in ("fp32", "bf16"), "learning.precision",
            f"must be fp32 or bf16, got {ln.precision!r}")
     for name in ("target_entropy_fraction", "epsilon_start", "epsilon_end", "epsilon_soft_floor",
-                 "epsilon_decay_fraction"):
+                 "epsilon_decay_fraction", "explore_to_station_below"):
         _fraction(ln, "learning", name)
 
     rp = cfg.replay
@@ -113,3 +125,5 @@ def validate(cfg: Config) -> None:
 
     _positive_int(cfg.eval, "eval", "episodes")
     _positive_int(cfg.eval, "eval", "interval_updates")
+    _check(0 <= cfg.eval.seed < 2**32 - 1024, "eval.seed",
+           f"must be in [0, 2**32 - 1024) (training worlds use seeds >= 2**32), got {cfg.eval.seed}")

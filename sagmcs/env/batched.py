@@ -23,7 +23,8 @@ from sagmcs.config import Config, EnvConfig, RewardConfig, load_config
 from sagmcs.env import physics
 from sagmcs.env.metrics import MetricTracker
 from sagmcs.env.observe import State, observe, satellite_cells
-from sagmcs.env.reward import RewardTerms, coverage, nearest_station, reward
+from sagmcs.env.reward import (RewardTerms, coverage, nearest_station, reward, shaping_enabled,
+                               shaping_potential)
 from sagmcs.env.world import World, generate_worlds
 
 
@@ -43,6 +44,7 @@ class SagMcsEnv:
         self._state: State | None = None
         self._tracker: MetricTracker | None = None
         self.last_terms: RewardTerms | None = None
+        self._potential: np.ndarray | None = None
 
     # ------------------------------------------------------------------ public API
     @property
@@ -66,6 +68,7 @@ class SagMcsEnv:
                                          battery=np.ones((E, U)),
                                          sat_cell=satellite_cells(self.cfg, start_xy), t=0))
         self._tracker = MetricTracker(world.poi_data, U)
+        self._potential = self._shaping_potential(start_xy, self._state.battery)
         links = physics.adjacency(start_xy, self.cfg.r_comm, self._draw_keep())
         cov = coverage(start_xy, np.ones((E, U), bool), world.poi_xy, self.cfg.r_cov)
         info = {"adjacency": links, "covered": cov.any(1), "energy": np.zeros((E, U)),
@@ -95,7 +98,13 @@ class SagMcsEnv:
         terms = reward(self.reward_cfg, cov, world.poi_data, links, station_dist, cfg.map_size,
                        charging, energy, battery_after, active, collision)
         covered = cov.any(1)
-        self._tracker.update(covered, energy, terms.total)
+        if self._potential is not None:
+            potential = self._shaping_potential(xy, battery_next, station_dist)
+            terms = replace(terms, shaping=self.reward_cfg.shaping_discount * potential
+                            - self._potential)
+            self._potential = potential
+        self._tracker.update(covered, energy, terms.total, terms, drained=~active,
+                             collision=collision, charging=charging)
         self.last_terms = terms
 
         t = s.t + 1
@@ -109,7 +118,7 @@ class SagMcsEnv:
                 "battery": battery_next.copy(), "collision": collision, "charging": charging}
         if done:
             info["final_metrics"] = self._tracker.result()
-        return observe(cfg, world, self._state), terms.total, terminated, truncated, info
+        return observe(cfg, world, self._state), terms.learning, terminated, truncated, info
 
     def metrics(self) -> dict[str, np.ndarray]:
         """The metrics of the running episode so far (at t ≥ 1)."""
@@ -119,6 +128,14 @@ class SagMcsEnv:
         return self._tracker.result()
 
     # ------------------------------------------------------------------ internals
+    def _shaping_potential(self, xy: np.ndarray, battery: np.ndarray,
+                           station_dist: np.ndarray | None = None) -> np.ndarray | None:
+        if not shaping_enabled(self.reward_cfg):
+            return None
+        if station_dist is None:
+            station_dist = nearest_station(xy, self._world.station_xy)
+        return shaping_potential(self.reward_cfg, battery, station_dist, self.cfg.map_size)
+
     def _spawn(self, seed: int | None) -> list[np.random.Generator]:
         if seed is not None and (int(seed) != seed or seed < 0):
             raise ValueError(f"seed: expected a non-negative integer or None, got {seed!r}")

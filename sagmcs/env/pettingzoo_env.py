@@ -5,7 +5,7 @@
     while env.agents:
         actions = {a: env.action_space(a).sample() for a in env.agents}
         obs, rewards, terminations, truncations, infos = env.step(actions)
-    infos["uav_0"]["final_metrics"]      # {"reward", "cfe", "coverage", "fairness", "energy"}
+    infos["uav_0"]["final_metrics"]      # reward, cfe, coverage, fairness, energy + diagnostics
 
 Agents are ``uav_0`` … ``uav_{U-1}``. Each observation is a dict ``{"local", "global", "self"}``
 equal to the batched env's ``local[0, i]``, ``global_view(obs)[0, i]`` and ``self[0, i]``. No agent

@@ -52,6 +52,14 @@ class RewardTerms:
     r_charge: np.ndarray
     r_energy: np.ndarray
     total: np.ndarray
+    """The task reward of eq. 18–22: what metrics and the episodic reward count."""
+    shaping: np.ndarray | None = None
+    """F = γ·Φ(s') − Φ(s), added to ``total`` for learning only (zeros when shaping is off)."""
+
+    @property
+    def learning(self) -> np.ndarray:
+        """The reward the learner sees: task reward plus shaping."""
+        return self.total if self.shaping is None else self.total + self.shaping
 
 
 def reward(cfg: RewardConfig, cov: np.ndarray, poi_data: np.ndarray, links: np.ndarray,
@@ -78,7 +86,28 @@ def reward(cfg: RewardConfig, cov: np.ndarray, poi_data: np.ndarray, links: np.n
     r_energy = 1.0 / energy
     penalty = cfg.collision_penalty * collision
     eps = battery_after
-    live = ((r_self + r_swarm) * eps + r_charge * (1.0 - eps)) * r_energy - penalty
+    mixed = (r_self + r_swarm) * eps + r_charge * (1.0 - eps)
+    if cfg.energy_factor == "positive":
+        mixed = np.where(mixed > 0, mixed * r_energy, mixed)
+    else:
+        mixed = mixed * r_energy
+    live = mixed - penalty
     drained = r_charge - cfg.drained_penalty - penalty
     return RewardTerms(r_self=r_self, r_swarm=r_swarm, r_charge=r_charge, r_energy=r_energy,
                        total=np.where(active, live, drained))
+
+
+def shaping_potential(cfg: RewardConfig, battery: np.ndarray, station_dist: np.ndarray,
+                      map_size: int) -> np.ndarray:
+    """Φ(s) per UAV (E, U): −w_b·(1 − φ) − w_s·need(φ)·θ (0 when both weights are 0).
+
+    Φ is 0 with a full battery, so reaching a station (φ → 1) pays F = −Φ(s) at once: the
+    discounted value of recharging becomes an immediate, battery-proportional signal, and
+    the shaping term F = γ·Φ(s') − Φ(s) leaves the optimal policy unchanged."""
+    theta = station_dist / (np.sqrt(2.0) * map_size)
+    need = np.clip(1.0 - battery / cfg.need_threshold, 0.0, 1.0)
+    return -cfg.battery_potential * (1.0 - battery) - cfg.station_potential * need * theta
+
+
+def shaping_enabled(cfg: RewardConfig) -> bool:
+    return cfg.battery_potential > 0 or cfg.station_potential > 0

@@ -69,15 +69,17 @@ class NetworkActor(Policy):
     def act(self, obs, info) -> np.ndarray:
         inp = obs_to_torch(obs, info["adjacency"])
         E, U = info["adjacency"].shape[:2]
+        guide = (schedules.station_guide(obs["self"], self.cfg.learning.explore_to_station_below)
+                 if self.epsilon > 0 else None)
         if self.kind == "maac":
             logits, _ = self.model(inp, None)
             probs = torch.softmax(logits, -1).numpy()
-            return schedules.sample_epsilon_multinomial(probs, self.epsilon, self.rng)
+            return schedules.sample_epsilon_multinomial(probs, self.epsilon, self.rng, guide)
         hidden = self.hidden
         if hidden is None and getattr(self.model, "hidden_size", 0):
             hidden = self.model.initial_hidden(E, U)
         q, self.hidden = self.model(inp, hidden)
         if self.soft:
             probs = torch.softmax(q / self.alpha, -1).double().numpy()
-            return schedules.sample_epsilon_multinomial(probs, self.epsilon, self.rng)
-        return schedules.sample_epsilon_greedy(q.numpy(), self.epsilon, self.rng)
+            return schedules.sample_epsilon_multinomial(probs, self.epsilon, self.rng, guide)
+        return schedules.sample_epsilon_greedy(q.numpy(), self.epsilon, self.rng, guide)

@@ -40,6 +40,16 @@ def _inputs(batch: dict[str, Any], prefix: str = ""):
     return inp, (torch.from_numpy(np.ascontiguousarray(hidden)) if hidden is not None else None)
 
 
+def _q_stats(q: torch.Tensor, actions: torch.Tensor, y: torch.Tensor) -> dict[str, float]:
+    """Q statistics of a batch for training.jsonl: mean and std of Q over actions, mean of
+    max_a Q, mean target and TD error of the taken actions (mean |δ| and max |δ|)."""
+    taken = q.gather(-1, actions[..., None]).squeeze(-1)
+    td = (y - taken).abs()
+    return {"q_mean": float(q.mean()), "q_std": float(q.std()),
+            "q_max_mean": float(q.max(-1).values.mean()), "target_mean": float(y.mean()),
+            "td_abs_mean": float(td.mean()), "td_abs_max": float(td.max())}
+
+
 def _autocast(cfg: Config):
     return torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.learning.precision == "bf16")
 
@@ -93,7 +103,7 @@ class QLearner(Learner):
         if self.updates % ln.target_update_interval == 0:
             self.target.load_state_dict(self.model.state_dict())
         return {"loss": float(loss.detach()), "alpha": self.temperature, "entropy": float(mean_entropy),
-                "q_mean": float(q.detach().mean()), "grad_norm": float(grad_norm)}
+                "grad_norm": float(grad_norm), **_q_stats(q.detach(), actions, y)}
 
     # ------------------------------------------------------------------ weights and state
     def policy_weights(self) -> dict[str, torch.Tensor]:
@@ -160,7 +170,7 @@ class MaacLearner(Learner):
             self.target.load_state_dict(self.model.state_dict())
         return {"loss": float(critic_loss.detach()), "actor_loss": float(actor_loss.detach()),
                 "alpha": self.alpha_value, "entropy": float(losses.entropy(logits.detach()).mean()),
-                "q_mean": float(q_all.detach().mean()), "grad_norm": float(grad_norm)}
+                "grad_norm": float(grad_norm), **_q_stats(q_all.detach(), actions, y.detach())}
 
     def policy_weights(self) -> dict[str, torch.Tensor]:
         return {k: v.detach().clone() for k, v in self.model.state_dict().items()}

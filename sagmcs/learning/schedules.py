@@ -25,24 +25,44 @@ def epsilon_greedy(progress: float, start: float, end: float, decay_fraction: fl
     return start * (end / start) ** p if start > 0 and end > 0 else start + (end - start) * p
 
 
-def sample_epsilon_multinomial(probs: np.ndarray, epsilon: float,
-                               rng: np.random.Generator) -> np.ndarray:
-    """With probability ε a uniform action, else a sample from π; probs (..., A)."""
+def sample_epsilon_multinomial(probs: np.ndarray, epsilon: float, rng: np.random.Generator,
+                               guide: np.ndarray | None = None) -> np.ndarray:
+    """With probability ε an exploratory action, else a sample from π; probs (..., A).
+
+    The exploratory action is uniform, or ``guide`` where it is >= 0 (see
+    :func:`station_guide`)."""
     cdf = np.cumsum(probs, -1)
     u = rng.random(probs.shape[:-1] + (1,)) * cdf[..., -1:]
     sampled = (u > cdf).sum(-1)
     sampled = np.minimum(sampled, probs.shape[-1] - 1)
-    return _explore(sampled, probs.shape[-1], epsilon, rng)
+    return _explore(sampled, probs.shape[-1], epsilon, rng, guide)
 
 
-def sample_epsilon_greedy(q: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray:
-    """With probability ε a uniform action, else argmax Q; q (..., A)."""
-    return _explore(q.argmax(-1), q.shape[-1], epsilon, rng)
+def sample_epsilon_greedy(q: np.ndarray, epsilon: float, rng: np.random.Generator,
+                          guide: np.ndarray | None = None) -> np.ndarray:
+    """With probability ε an exploratory action (as above), else argmax Q; q (..., A)."""
+    return _explore(q.argmax(-1), q.shape[-1], epsilon, rng, guide)
+
+
+def station_guide(self_obs: np.ndarray, below: float) -> np.ndarray | None:
+    """(E, U) full-thrust action toward the nearest station for UAVs with battery φ < ``below``,
+    −1 elsewhere; None when ``below`` is 0. Reads only the agent's own observation (DESIGN §1.5:
+    φ at index 4, then (Δx, Δy)/L to every station)."""
+    if below <= 0:
+        return None
+    battery = self_obs[..., 4]
+    delta = self_obs[..., 5:].reshape(self_obs.shape[:-1] + (-1, 2))
+    nearest = (delta ** 2).sum(-1).argmin(-1)
+    d = np.take_along_axis(delta, nearest[..., None, None], -2)[..., 0, :]
+    sector = np.round(np.arctan2(d[..., 1], d[..., 0]) / (np.pi / 4)).astype(np.int64) % 8
+    return np.where(battery < below, 9 + sector, -1)
 
 
 def _explore(actions: np.ndarray, num_actions: int, epsilon: float,
-             rng: np.random.Generator) -> np.ndarray:
+             rng: np.random.Generator, guide: np.ndarray | None = None) -> np.ndarray:
     if epsilon <= 0:
         return actions.astype(np.int64)
-    uniform = rng.integers(0, num_actions, actions.shape)
-    return np.where(rng.random(actions.shape) < epsilon, uniform, actions).astype(np.int64)
+    explore = rng.integers(0, num_actions, actions.shape)
+    if guide is not None:
+        explore = np.where(guide >= 0, guide, explore)
+    return np.where(rng.random(actions.shape) < epsilon, explore, actions).astype(np.int64)

@@ -13,6 +13,8 @@ from sagmcs.config import Config, ConfigError, config_from_dict, load_config
 from sagmcs.files import atomic_write
 
 FORMAT = "sagmcs-checkpoint-v1"
+#: A weights-only policy file (``sagmcs export``): config, online network, α and a model card.
+POLICY_FORMAT = "sagmcs-policy-v1"
 
 
 class CheckpointError(ValueError):
@@ -42,7 +44,10 @@ def load_checkpoint(path: str | Path, expect: Config | None = None) -> tuple[Con
     except Exception as exc:  # truncated zip, pickle errors, disallowed globals
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise CheckpointError(f"checkpoint: {path} is truncated or corrupt ({reason[:120]})") from None
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+    if isinstance(payload, dict) and payload.get("format") == POLICY_FORMAT:
+        payload = {**payload, "learner": {"model": payload["model"], "alpha": payload["alpha"]},
+                   "counters": dict(payload.get("card", {}).get("counters", {}))}
+    elif not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"checkpoint: {path} is not a sagmcs checkpoint")
     try:
         stored = load_config(config_from_dict(payload["config"]))
@@ -51,6 +56,23 @@ def load_checkpoint(path: str | Path, expect: Config | None = None) -> tuple[Con
     if expect is not None:
         _check_compatible(path, stored, expect)
     return stored, payload
+
+
+def export_policy(source: str | Path, out: str | Path, card: dict[str, Any] | None = None) -> Path:
+    """Write the policy of checkpoint ``source`` as a weights-only file: the config, the online
+    network's tensors, α and ``card`` (command, commit, evaluation …); no optimiser or replay
+    state. Loadable wherever a checkpoint is (evaluate, compare, render)."""
+    cfg, payload = load_checkpoint(source)
+    learner = payload["learner"]
+    alpha = learner.get("alpha", cfg.learning.alpha_init)
+    policy = {"format": POLICY_FORMAT, "config": cfg.to_dict(),
+              "model": {k: v.detach().clone().contiguous() for k, v in learner["model"].items()},
+              "alpha": torch.as_tensor(float(alpha)),
+              "card": {"counters": dict(payload.get("counters", {})), **(card or {})}}
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(out, lambda f: torch.save(policy, f))
+    return out
 
 
 def latest_checkpoint(directory: str | Path) -> Path | None:

@@ -18,12 +18,13 @@ import torch
 
 from sagmcs.config import Config, ConfigError
 from sagmcs.env.batched import SagMcsEnv
-from sagmcs.env.metrics import METRIC_NAMES, summarize
+from sagmcs.env.metrics import DIAGNOSTIC_NAMES, METRIC_NAMES, summarize
 from sagmcs.learning.actor import NetworkActor
 from sagmcs.learning.learner import make_learner
 from sagmcs.models import build_model
 from sagmcs.replay import CompactReplay, EpisodeCollector
 from sagmcs.rollout import evaluate_policy
+from sagmcs.seeds import episode_seed
 from sagmcs.train import checkpoint as ckpt
 from sagmcs.train.rundir import RunDir
 
@@ -47,14 +48,9 @@ class TrainResult:
     interrupted: bool = False
 
 
-def episode_seed(seed: int, batch: int) -> int:
-    """Seed of training batch ``batch``: disjoint from the evaluation seeds in practice."""
-    return int(np.random.SeedSequence([seed, batch, 0x5A6]).generate_state(1)[0])
-
-
 def evaluate_network(cfg: Config, weights: dict[str, torch.Tensor], alpha: float,
                      episodes: int, seed: int, dropout: float | None = None,
-                     recorder_factory=None) -> dict[str, np.ndarray]:
+                     recorder_factory=None, on_step=None) -> dict[str, np.ndarray]:
     """Final metrics of the greedy-free (ε = 0) policy given by ``weights`` on fixed seeds."""
     model = build_model(cfg.model, cfg.env)
 
@@ -64,7 +60,7 @@ def evaluate_network(cfg: Config, weights: dict[str, torch.Tensor], alpha: float
         return actor
 
     return evaluate_policy(cfg, make_actor, episodes, seed=seed, dropout=dropout,
-                           recorder_factory=recorder_factory)
+                           recorder_factory=recorder_factory, on_step=on_step)
 
 
 def train_serial(cfg: Config, run_dir: str | Path, resume: bool = False,
@@ -173,7 +169,7 @@ def train_serial(cfg: Config, run_dir: str | Path, resume: bool = False,
     if not interrupted:
         if not history or history[-1]["updates"] != counters.updates:
             evaluate()
-        final = {k: history[-1][k] for k in METRIC_NAMES}
+        final = {k: history[-1][k] for k in METRIC_NAMES + DIAGNOSTIC_NAMES if k in history[-1]}
     return TrainResult(counters=counters, final=final, history=history, interrupted=interrupted)
 
 

@@ -24,7 +24,7 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x19sagmcs/v1/evaluator.proto\x12\tsagmcs.v1\"#\n\x06Metric\x12\x0c\n\x04mean\x18\x01 \x01(\x01\x12\x0b\n\x03std\x18\x02 \x01(\x01\"\xb9\x01\n\x07Metrics\x12!\n\x06reward\x18\x01 \x01(\x0b\x32\x11.sagmcs.v1.Metric\x12\x1e\n\x03\x63\x66\x65\x18\x02 \x01(\x0b\x32\x11.sagmcs.v1.Metric\x12#\n\x08\x63overage\x18\x03 \x01(\x0b\x32\x11.sagmcs.v1.Metric\x12#\n\x08\x66\x61irness\x18\x04 \x01(\x0b\x32\x11.sagmcs.v1.Metric\x12!\n\x06\x65nergy\x18\x05 \x01(\x0b\x32\x11.sagmcs.v1.Metric\"\x97\x01\n\nEvaluation\x12\r\n\x05index\x18\x01 \x01(\x03\x12\x0c\n\x04step\x18\x02 \x01(\x03\x12\x0f\n\x07\x65pisode\x18\x03 \x01(\x03\x12\x0f\n\x07updates\x18\x04 \x01(\x03\x12\x17\n\x0fweights_version\x18\x05 \x01(\x03\x12\x0c\n\x04time\x18\x06 \x01(\x01\x12#\n\x07metrics\x18\x07 \x01(\x0b\x32\x12.sagmcs.v1.Metrics\"n\n\x08\x43ounters\x12\x11\n\tenv_steps\x18\x01 \x01(\x03\x12\x10\n\x08\x65pisodes\x18\x02 \x01(\x03\x12\x0f\n\x07updates\x18\x03 \x01(\x03\x12\x17\n\x0fweights_version\x18\x04 \x01(\x03\x12\x13\n\x0b\x65valuations\x18\x05 \x01(\x03\"G\n\tComponent\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\r\n\x05state\x18\x02 \x01(\t\x12\x0b\n\x03pid\x18\x03 \x01(\x03\x12\x10\n\x08restarts\x18\x04 \x01(\x05\"\x12\n\x10GetStatusRequest\"\x98\x01\n\x11GetStatusResponse\x12%\n\x08\x63ounters\x18\x01 \x01(\x0b\x32\x13.sagmcs.v1.Counters\x12(\n\ncomponents\x18\x02 \x03(\x0b\x32\x14.sagmcs.v1.Component\x12\x0f\n\x07run_dir\x18\x03 \x01(\t\x12\x13\n\x0b\x63onfig_hash\x18\x04 \x01(\t\x12\x0c\n\x04time\x18\x05 \x01(\x01\"\x1c\n\x1aGetLatestEvaluationRequest\"U\n\x16ListEvaluationsRequest\x12\x1a\n\rsince_updates\x18\x01 \x01(\x03H\x00\x88\x01\x01\x12\r\n\x05limit\x18\x02 \x01(\x05\x42\x10\n\x0e_since_updates\"T\n\x17ListEvaluationsResponse\x12*\n\x0b\x65valuations\x18\x01 \x03(\x0b\x32\x15.sagmcs.v1.Evaluation\x12\r\n\x05total\x18\x02 \x01(\x03\"1\n\x17WatchEvaluationsRequest\x12\x16\n\x0einclude_latest\x18\x01 \x01(\x08\"k\n\x0f\x45valuateRequest\x12\x10\n\x08\x65pisodes\x18\x01 \x01(\x05\x12\x11\n\x04seed\x18\x02 \x01(\x03H\x00\x88\x01\x01\x12\x19\n\x0c\x63omm_dropout\x18\x03 \x01(\x01H\x01\x88\x01\x01\x42\x07\n\x05_seedB\x0f\n\r_comm_dropout\"\xa8\x01\n\x10\x45valuateResponse\x12#\n\x07metrics\x18\x01 \x01(\x0b\x32\x12.sagmcs.v1.Metrics\x12\x17\n\x0fweights_version\x18\x02 \x01(\x03\x12\x0f\n\x07updates\x18\x03 \x01(\x03\x12\x10\n\x08\x65pisodes\x18\x04 \x01(\x05\x12\x0c\n\x04seed\x18\x05 \x01(\x03\x12\x14\n\x0c\x63omm_dropout\x18\x06 \x01(\x01\x12\x0f\n\x07seconds\x18\x07 \x01(\x01\x32\x98\x03\n\tEvaluator\x12\x46\n\tGetStatus\x12\x1b.sagmcs.v1.GetStatusRequest\x1a\x1c.sagmcs.v1.GetStatusResponse\x12S\n\x13GetLatestEvaluation\x12%.sagmcs.v1.GetLatestEvaluationRequest\x1a\x15.sagmcs.v1.Evaluation\x12X\n\x0fListEvaluations\x12!.sagmcs.v1.ListEvaluationsRequest\x1a\".sagmcs.v1.ListEvaluationsResponse\x12O\n\x10WatchEvaluations\x12\".sagmcs.v1.WatchEvaluationsRequest\x1a\x15.sagmcs.v1.Evaluation0\x01\x12\x43\n\x08\x45valuate\x12\x1a.sagmcs.v1.EvaluateRequest\x1a\x1b.sagmcs.v1.EvaluateResponseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x19sagmcs/v1/evaluator.proto\x12\tsagmcs.v1\"#\n\x06Metric\x12\x0c\n\x04mean\x18\x01 \x01(\x01\x12\x0b\n\x03std\x18\x02 \x01(\x01\"\xb9\x01\n\x07Metrics\x12!\n\x06reward\x18\x01 \x01(\x0b\x32\x11.sagmcs.v1.Metric\x12\x1e\n\x03\x63\x66\x65\x18\x02 \x01(\x0b\x32\x11.sagmcs.v1.Metric\x12#\n\x08\x63overage\x18\x03 \x01(\x0b\x32\x11.sagmcs.v1.Metric\x12#\n\x08\x66\x61irness\x18\x04 \x01(\x0b\x32\x11.sagmcs.v1.Metric\x12!\n\x06\x65nergy\x18\x05 \x01(\x0b\x32\x11.sagmcs.v1.Metric\"\xbe\x02\n\x0b\x44iagnostics\x12(\n\rdrained_share\x18\x01 \x01(\x0b\x32\x11.sagmcs.v1.Metric\x12)\n\x0estation_visits\x18\x02 \x01(\x0b\x32\x11.sagmcs.v1.Metric\x12%\n\ncollisions\x18\x03 \x01(\x0b\x32\x11.sagmcs.v1.Metric\x12!\n\x06r_self\x18\x04 \x01(\x0b\x32\x11.sagmcs.v1.Metric\x12\"\n\x07r_swarm\x18\x05 \x01(\x0b\x32\x11.sagmcs.v1.Metric\x12#\n\x08r_charge\x18\x06 \x01(\x0b\x32\x11.sagmcs.v1.Metric\x12#\n\x08r_energy\x18\x07 \x01(\x0b\x32\x11.sagmcs.v1.Metric\x12\"\n\x07shaping\x18\x08 \x01(\x0b\x32\x11.sagmcs.v1.Metric\"\xc4\x01\n\nEvaluation\x12\r\n\x05index\x18\x01 \x01(\x03\x12\x0c\n\x04step\x18\x02 \x01(\x03\x12\x0f\n\x07\x65pisode\x18\x03 \x01(\x03\x12\x0f\n\x07updates\x18\x04 \x01(\x03\x12\x17\n\x0fweights_version\x18\x05 \x01(\x03\x12\x0c\n\x04time\x18\x06 \x01(\x01\x12#\n\x07metrics\x18\x07 \x01(\x0b\x32\x12.sagmcs.v1.Metrics\x12+\n\x0b\x64iagnostics\x18\x08 \x01(\x0b\x32\x16.sagmcs.v1.Diagnostics\"n\n\x08\x43ounters\x12\x11\n\tenv_steps\x18\x01 \x01(\x03\x12\x10\n\x08\x65pisodes\x18\x02 \x01(\x03\x12\x0f\n\x07updates\x18\x03 \x01(\x03\x12\x17\n\x0fweights_version\x18\x04 \x01(\x03\x12\x13\n\x0b\x65valuations\x18\x05 \x01(\x03\"G\n\tComponent\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\r\n\x05state\x18\x02 \x01(\t\x12\x0b\n\x03pid\x18\x03 \x01(\x03\x12\x10\n\x08restarts\x18\x04 \x01(\x05\"\x12\n\x10GetStatusRequest\"\x98\x01\n\x11GetStatusResponse\x12%\n\x08\x63ounters\x18\x01 \x01(\x0b\x32\x13.sagmcs.v1.Counters\x12(\n\ncomponents\x18\x02 \x03(\x0b\x32\x14.sagmcs.v1.Component\x12\x0f\n\x07run_dir\x18\x03 \x01(\t\x12\x13\n\x0b\x63onfig_hash\x18\x04 \x01(\t\x12\x0c\n\x04time\x18\x05 \x01(\x01\"\x1c\n\x1aGetLatestEvaluationRequest\"U\n\x16ListEvaluationsRequest\x12\x1a\n\rsince_updates\x18\x01 \x01(\x03H\x00\x88\x01\x01\x12\r\n\x05limit\x18\x02 \x01(\x05\x42\x10\n\x0e_since_updates\"T\n\x17ListEvaluationsResponse\x12*\n\x0b\x65valuations\x18\x01 \x03(\x0b\x32\x15.sagmcs.v1.Evaluation\x12\r\n\x05total\x18\x02 \x01(\x03\"1\n\x17WatchEvaluationsRequest\x12\x16\n\x0einclude_latest\x18\x01 \x01(\x08\"k\n\x0f\x45valuateRequest\x12\x10\n\x08\x65pisodes\x18\x01 \x01(\x05\x12\x11\n\x04seed\x18\x02 \x01(\x03H\x00\x88\x01\x01\x12\x19\n\x0c\x63omm_dropout\x18\x03 \x01(\x01H\x01\x88\x01\x01\x42\x07\n\x05_seedB\x0f\n\r_comm_dropout\"\xd5\x01\n\x10\x45valuateResponse\x12#\n\x07metrics\x18\x01 \x01(\x0b\x32\x12.sagmcs.v1.Metrics\x12\x17\n\x0fweights_version\x18\x02 \x01(\x03\x12\x0f\n\x07updates\x18\x03 \x01(\x03\x12\x10\n\x08\x65pisodes\x18\x04 \x01(\x05\x12\x0c\n\x04seed\x18\x05 \x01(\x03\x12\x14\n\x0c\x63omm_dropout\x18\x06 \x01(\x01\x12\x0f\n\x07seconds\x18\x07 \x01(\x01\x12+\n\x0b\x64iagnostics\x18\x08 \x01(\x0b\x32\x16.sagmcs.v1.Diagnostics2\x98\x03\n\tEvaluator\x12\x46\n\tGetStatus\x12\x1b.sagmcs.v1.GetStatusRequest\x1a\x1c.sagmcs.v1.GetStatusResponse\x12S\n\x13GetLatestEvaluation\x12%.sagmcs.v1.GetLatestEvaluationRequest\x1a\x15.sagmcs.v1.Evaluation\x12X\n\x0fListEvaluations\x12!.sagmcs.v1.ListEvaluationsRequest\x1a\".sagmcs.v1.ListEvaluationsResponse\x12O\n\x10WatchEvaluations\x12\".sagmcs.v1.WatchEvaluationsRequest\x1a\x15.sagmcs.v1.Evaluation0\x01\x12\x43\n\x08\x45valuate\x12\x1a.sagmcs.v1.EvaluateRequest\x1a\x1b.sagmcs.v1.EvaluateResponseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -35,28 +35,30 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_METRIC']._serialized_end=75
   _globals['_METRICS']._serialized_start=78
   _globals['_METRICS']._serialized_end=263
-  _globals['_EVALUATION']._serialized_start=266
-  _globals['_EVALUATION']._serialized_end=417
-  _globals['_COUNTERS']._serialized_start=419
-  _globals['_COUNTERS']._serialized_end=529
-  _globals['_COMPONENT']._serialized_start=531
-  _globals['_COMPONENT']._serialized_end=602
-  _globals['_GETSTATUSREQUEST']._serialized_start=604
-  _globals['_GETSTATUSREQUEST']._serialized_end=622
-  _globals['_GETSTATUSRESPONSE']._serialized_start=625
-  _globals['_GETSTATUSRESPONSE']._serialized_end=777
-  _globals['_GETLATESTEVALUATIONREQUEST']._serialized_start=779
-  _globals['_GETLATESTEVALUATIONREQUEST']._serialized_end=807
-  _globals['_LISTEVALUATIONSREQUEST']._serialized_start=809
-  _globals['_LISTEVALUATIONSREQUEST']._serialized_end=894
-  _globals['_LISTEVALUATIONSRESPONSE']._serialized_start=896
-  _globals['_LISTEVALUATIONSRESPONSE']._serialized_end=980
-  _globals['_WATCHEVALUATIONSREQUEST']._serialized_start=982
-  _globals['_WATCHEVALUATIONSREQUEST']._serialized_end=1031
-  _globals['_EVALUATEREQUEST']._serialized_start=1033
-  _globals['_EVALUATEREQUEST']._serialized_end=1140
-  _globals['_EVALUATERESPONSE']._serialized_start=1143
-  _globals['_EVALUATERESPONSE']._serialized_end=1311
-  _globals['_EVALUATOR']._serialized_start=1314
-  _globals['_EVALUATOR']._serialized_end=1722
+  _globals['_DIAGNOSTICS']._serialized_start=266
+  _globals['_DIAGNOSTICS']._serialized_end=584
+  _globals['_EVALUATION']._serialized_start=587
+  _globals['_EVALUATION']._serialized_end=783
+  _globals['_COUNTERS']._serialized_start=785
+  _globals['_COUNTERS']._serialized_end=895
+  _globals['_COMPONENT']._serialized_start=897
+  _globals['_COMPONENT']._serialized_end=968
+  _globals['_GETSTATUSREQUEST']._serialized_start=970
+  _globals['_GETSTATUSREQUEST']._serialized_end=988
+  _globals['_GETSTATUSRESPONSE']._serialized_start=991
+  _globals['_GETSTATUSRESPONSE']._serialized_end=1143
+  _globals['_GETLATESTEVALUATIONREQUEST']._serialized_start=1145
+  _globals['_GETLATESTEVALUATIONREQUEST']._serialized_end=1173
+  _globals['_LISTEVALUATIONSREQUEST']._serialized_start=1175
+  _globals['_LISTEVALUATIONSREQUEST']._serialized_end=1260
+  _globals['_LISTEVALUATIONSRESPONSE']._serialized_start=1262
+  _globals['_LISTEVALUATIONSRESPONSE']._serialized_end=1346
+  _globals['_WATCHEVALUATIONSREQUEST']._serialized_start=1348
+  _globals['_WATCHEVALUATIONSREQUEST']._serialized_end=1397
+  _globals['_EVALUATEREQUEST']._serialized_start=1399
+  _globals['_EVALUATEREQUEST']._serialized_end=1506
+  _globals['_EVALUATERESPONSE']._serialized_start=1509
+  _globals['_EVALUATERESPONSE']._serialized_end=1722
+  _globals['_EVALUATOR']._serialized_start=1725
+  _globals['_EVALUATOR']._serialized_end=2133
 # @@protoc_insertion_point(module_scope)

@@ -28,8 +28,28 @@ class Metrics(_message.Message):
     energy: Metric
     def __init__(self, reward: _Optional[_Union[Metric, _Mapping]] = ..., cfe: _Optional[_Union[Metric, _Mapping]] = ..., coverage: _Optional[_Union[Metric, _Mapping]] = ..., fairness: _Optional[_Union[Metric, _Mapping]] = ..., energy: _Optional[_Union[Metric, _Mapping]] = ...) -> None: ...
 
+class Diagnostics(_message.Message):
+    __slots__ = ("drained_share", "station_visits", "collisions", "r_self", "r_swarm", "r_charge", "r_energy", "shaping")
+    DRAINED_SHARE_FIELD_NUMBER: _ClassVar[int]
+    STATION_VISITS_FIELD_NUMBER: _ClassVar[int]
+    COLLISIONS_FIELD_NUMBER: _ClassVar[int]
+    R_SELF_FIELD_NUMBER: _ClassVar[int]
+    R_SWARM_FIELD_NUMBER: _ClassVar[int]
+    R_CHARGE_FIELD_NUMBER: _ClassVar[int]
+    R_ENERGY_FIELD_NUMBER: _ClassVar[int]
+    SHAPING_FIELD_NUMBER: _ClassVar[int]
+    drained_share: Metric
+    station_visits: Metric
+    collisions: Metric
+    r_self: Metric
+    r_swarm: Metric
+    r_charge: Metric
+    r_energy: Metric
+    shaping: Metric
+    def __init__(self, drained_share: _Optional[_Union[Metric, _Mapping]] = ..., station_visits: _Optional[_Union[Metric, _Mapping]] = ..., collisions: _Optional[_Union[Metric, _Mapping]] = ..., r_self: _Optional[_Union[Metric, _Mapping]] = ..., r_swarm: _Optional[_Union[Metric, _Mapping]] = ..., r_charge: _Optional[_Union[Metric, _Mapping]] = ..., r_energy: _Optional[_Union[Metric, _Mapping]] = ..., shaping: _Optional[_Union[Metric, _Mapping]] = ...) -> None: ...
+
 class Evaluation(_message.Message):
-    __slots__ = ("index", "step", "episode", "updates", "weights_version", "time", "metrics")
+    __slots__ = ("index", "step", "episode", "updates", "weights_version", "time", "metrics", "diagnostics")
     INDEX_FIELD_NUMBER: _ClassVar[int]
     STEP_FIELD_NUMBER: _ClassVar[int]
     EPISODE_FIELD_NUMBER: _ClassVar[int]
@@ -37,6 +57,7 @@ class Evaluation(_message.Message):
     WEIGHTS_VERSION_FIELD_NUMBER: _ClassVar[int]
     TIME_FIELD_NUMBER: _ClassVar[int]
     METRICS_FIELD_NUMBER: _ClassVar[int]
+    DIAGNOSTICS_FIELD_NUMBER: _ClassVar[int]
     index: int
     step: int
     episode: int
@@ -44,7 +65,8 @@ class Evaluation(_message.Message):
     weights_version: int
     time: float
     metrics: Metrics
-    def __init__(self, index: _Optional[int] = ..., step: _Optional[int] = ..., episode: _Optional[int] = ..., updates: _Optional[int] = ..., weights_version: _Optional[int] = ..., time: _Optional[float] = ..., metrics: _Optional[_Union[Metrics, _Mapping]] = ...) -> None: ...
+    diagnostics: Diagnostics
+    def __init__(self, index: _Optional[int] = ..., step: _Optional[int] = ..., episode: _Optional[int] = ..., updates: _Optional[int] = ..., weights_version: _Optional[int] = ..., time: _Optional[float] = ..., metrics: _Optional[_Union[Metrics, _Mapping]] = ..., diagnostics: _Optional[_Union[Diagnostics, _Mapping]] = ...) -> None: ...
 
 class Counters(_message.Message):
     __slots__ = ("env_steps", "episodes", "updates", "weights_version", "evaluations")
@@ -127,7 +149,7 @@ class EvaluateRequest(_message.Message):
     def __init__(self, episodes: _Optional[int] = ..., seed: _Optional[int] = ..., comm_dropout: _Optional[float] = ...) -> None: ...
 
 class EvaluateResponse(_message.Message):
-    __slots__ = ("metrics", "weights_version", "updates", "episodes", "seed", "comm_dropout", "seconds")
+    __slots__ = ("metrics", "weights_version", "updates", "episodes", "seed", "comm_dropout", "seconds", "diagnostics")
     METRICS_FIELD_NUMBER: _ClassVar[int]
     WEIGHTS_VERSION_FIELD_NUMBER: _ClassVar[int]
     UPDATES_FIELD_NUMBER: _ClassVar[int]
@@ -135,6 +157,7 @@ class EvaluateResponse(_message.Message):
     SEED_FIELD_NUMBER: _ClassVar[int]
     COMM_DROPOUT_FIELD_NUMBER: _ClassVar[int]
     SECONDS_FIELD_NUMBER: _ClassVar[int]
+    DIAGNOSTICS_FIELD_NUMBER: _ClassVar[int]
     metrics: Metrics
     weights_version: int
     updates: int
@@ -142,4 +165,5 @@ class EvaluateResponse(_message.Message):
     seed: int
     comm_dropout: float
     seconds: float
-    def __init__(self, metrics: _Optional[_Union[Metrics, _Mapping]] = ..., weights_version: _Optional[int] = ..., updates: _Optional[int] = ..., episodes: _Optional[int] = ..., seed: _Optional[int] = ..., comm_dropout: _Optional[float] = ..., seconds: _Optional[float] = ...) -> None: ...
+    diagnostics: Diagnostics
+    def __init__(self, metrics: _Optional[_Union[Metrics, _Mapping]] = ..., weights_version: _Optional[int] = ..., updates: _Optional[int] = ..., episodes: _Optional[int] = ..., seed: _Optional[int] = ..., comm_dropout: _Optional[float] = ..., seconds: _Optional[float] = ..., diagnostics: _Optional[_Union[Diagnostics, _Mapping]] = ...) -> None: ...

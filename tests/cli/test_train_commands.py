@@ -1,21 +1,13 @@
 """``sagmcs train --serial``, ``evaluate`` and ``render`` as a user runs them."""
 
 import json
-import subprocess
-import sys
 
 import pytest
 from PIL import Image
 
-QUICK = ["--set", "env.episode_length=10", "--set", "replay.min_size=20", "--set",
-         "learning.batch_size=8", "--set", "eval.episodes=2", "--set", "eval.interval_updates=8"]
+from sagmcs.env.metrics import DIAGNOSTIC_NAMES
 
-
-def run(*args, rc=0):
-    proc = subprocess.run([sys.executable, "-m", "sagmcs", *args], capture_output=True, text=True,
-                          timeout=300)
-    assert proc.returncode == rc, proc.stderr[-2000:]
-    return proc
+from cli_helpers import QUICK, run  # tests/cli is on sys.path (pytest rootdir-less import)
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +36,9 @@ def test_evaluate_rows_per_dropout(trained):
     out = json.loads(run("evaluate", "--checkpoint", str(run_dir), "--episodes", "2",
                          "--dropout", "0,0.5,1", "--json").stdout)
     assert [r["comm_dropout"] for r in out["rows"]] == [0.0, 0.5, 1.0]
-    assert set(out["rows"][0]["metrics"]) == {"reward", "cfe", "coverage", "fairness", "energy"}
+    assert set(out["rows"][0]["metrics"]) == {"reward", "cfe", "coverage", "fairness", "energy",
+                                              *DIAGNOSTIC_NAMES}
+    assert 0 <= out["rows"][0]["metrics"]["drained_share"]["mean"] <= 1
 
 
 def test_evaluate_reference_policy_table():

@@ -136,3 +136,178 @@ def test_metrics_before_any_step_raises(helpers):
     env.reset()
     with pytest.raises(ValueError):
         env.metrics()
+
+
+# --------------------------------------------------------------------------- diagnostics
+
+def _terms(E, U, t):
+    """A RewardTerms with distinct, step-dependent values per term."""
+    from sagmcs.env.reward import RewardTerms
+    base = np.arange(E * U, dtype=float).reshape(E, U) + t
+    return RewardTerms(r_self=base, r_swarm=0.1 * base, r_charge=-base, r_energy=1.0 + base,
+                       total=2.0 * base, shaping=0.5 - base)
+
+
+def test_tracker_diagnostics_hand_counted():
+    """E = 2, U = 2, 5 steps. Env 0: UAV 0 charges F,T,T,F,T (2 arrivals), UAV 1 T,T,T,T,T (1);
+    env 1: UAV 0 never, UAV 1 F,T,F,T,F (2). Visits and collisions are per UAV-episode,
+    drained_share and the term means per UAV-step."""
+    from sagmcs.env.metrics import DIAGNOSTIC_NAMES
+    F, T = False, True
+    charging = np.array([[[F, T], [F, F]], [[T, T], [F, T]], [[T, T], [F, F]],
+                         [[F, T], [F, T]], [[T, T], [F, F]]])         # (t, E, U)
+    collision = np.array([[[T, F], [F, F]], [[F, F], [F, F]], [[T, F], [F, T]],
+                          [[F, F], [F, T]], [[F, F], [F, T]]])
+    drained = np.array([[[F, T], [F, F]], [[F, F], [F, F]], [[F, F], [T, F]],
+                        [[T, F], [T, F]], [[T, F], [T, F]]])
+    data = np.array([[1.0, 2.0], [3.0, 4.0]])
+    tr = MetricTracker(data, num_uavs=2)
+    for t in range(5):
+        tr.update(np.zeros((2, 2), bool), np.ones((2, 2)), np.ones((2, 2)), _terms(2, 2, t),
+                  drained=drained[t], collision=collision[t], charging=charging[t])
+    m = tr.result()
+    assert set(DIAGNOSTIC_NAMES) <= set(m) and set(METRIC_NAMES) <= set(m)
+    np.testing.assert_allclose(m["station_visits"], [(2 + 1) / 2, (0 + 2) / 2])
+    np.testing.assert_allclose(m["collisions"], [2 / 2, 3 / 2])
+    np.testing.assert_allclose(m["drained_share"], [3 / 10, 3 / 10])
+    terms = [_terms(2, 2, t) for t in range(5)]
+    for name in ("r_self", "r_swarm", "r_charge", "r_energy", "shaping"):
+        expected = np.sum([getattr(x, name) for x in terms], axis=0).sum(-1) / 10
+        np.testing.assert_allclose(m[name], expected, err_msg=name)
+    # the task reward is what was passed as ``reward``, not terms.total or terms.learning
+    np.testing.assert_allclose(m["reward"], [10.0, 10.0])
+
+
+def test_station_visits_count_arrivals_not_charging_steps():
+    tr = MetricTracker(np.ones((1, 1)), num_uavs=1)
+    for c in (False, True, True, False, True, True, True):           # 2 arrivals, 5 charging steps
+        tr.update(np.zeros((1, 1), bool), np.ones((1, 1)), np.zeros((1, 1)),
+                  charging=np.array([[c]]))
+    assert tr.result()["station_visits"][0] == pytest.approx(2.0)
+    tr = MetricTracker(np.ones((1, 1)), num_uavs=1)
+    for c in (True, True, True):                                      # on a station from t = 1
+        tr.update(np.zeros((1, 1), bool), np.ones((1, 1)), np.zeros((1, 1)),
+                  charging=np.array([[c]]))
+    assert tr.result()["station_visits"][0] == pytest.approx(1.0)
+
+
+def test_tracker_diagnostics_default_to_zero_and_metrics_unchanged():
+    """Without the diagnostic arguments the five metrics are as before and diagnostics are 0;
+    a RewardTerms without shaping adds nothing to the shaping mean."""
+    from sagmcs.env.reward import RewardTerms
+    data = np.array([[1.0, 2.0, 3.0]])
+    a, b = MetricTracker(data, 2), MetricTracker(data, 2)
+    z = np.zeros((1, 2))
+    t = RewardTerms(r_self=z + 1, r_swarm=z + 2, r_charge=z + 3, r_energy=z + 4, total=z)
+    for _ in range(3):
+        a.update(np.array([[1, 0, 1]], bool), np.array([[0.8, 1.0]]), np.array([[1.0, -0.5]]))
+        b.update(np.array([[1, 0, 1]], bool), np.array([[0.8, 1.0]]), np.array([[1.0, -0.5]]), t)
+    ma, mb = a.result(), b.result()
+    for k in METRIC_NAMES:
+        np.testing.assert_allclose(ma[k], mb[k])
+    for k in ("drained_share", "station_visits", "collisions", "shaping", "r_self"):
+        assert ma[k][0] == 0.0
+    np.testing.assert_allclose([mb[k][0] for k in ("r_self", "r_swarm", "r_charge", "r_energy")],
+                               [1.0, 2.0, 3.0, 4.0])
+    assert mb["shaping"][0] == 0.0
+
+
+def test_summarize_includes_present_diagnostics_only():
+    vals = {k: np.array([1.0, 3.0]) for k in METRIC_NAMES}
+    vals["station_visits"] = np.array([2.0, 4.0])
+    vals["drained_share"] = np.array([0.0, 0.5])
+    s = summarize(vals)
+    assert set(s) == set(METRIC_NAMES) | {"station_visits", "drained_share"}
+    assert s["station_visits"] == {"mean": pytest.approx(3.0), "std": pytest.approx(1.0)}
+    assert s["drained_share"]["mean"] == pytest.approx(0.25)
+    assert set(summarize({k: np.ones(2) for k in METRIC_NAMES})) == set(METRIC_NAMES)
+
+
+class _Constant:
+    """Every UAV takes the same action every step (0 = hover, 9 = full thrust east)."""
+
+    def __init__(self, env, action):
+        self.shape, self.action = (env.num_envs, env.num_agents), action
+
+    def reset(self):
+        pass
+
+    def act(self, obs, info):
+        return np.full(self.shape, self.action, dtype=np.int64)
+
+
+def _count_episode(cfg, policy_factory, num_envs=2, seed=0):
+    """Run one episode and count the diagnostics from info and state by hand."""
+    from sagmcs.env.batched import SagMcsEnv
+    env = SagMcsEnv(cfg.env, cfg.reward, num_envs=num_envs, seed=seed)
+    policy = policy_factory(env)
+    obs, info = env.reset()
+    E, U = env.num_envs, env.num_agents
+    drained = np.zeros(E)
+    arrivals = np.zeros(E)
+    charging_steps = np.zeros(E)
+    collisions = np.zeros(E)
+    was = np.zeros((E, U), bool)
+    truncated = np.zeros(E, bool)
+    steps = 0
+    while not truncated.all():
+        began = info["battery"].copy()
+        np.testing.assert_array_equal(began, env.state.battery)
+        drained += (began <= 0.0).sum(-1)
+        obs, _, _, truncated, info = env.step(policy.act(obs, info))
+        arrivals += (info["charging"] & ~was).sum(-1)
+        charging_steps += info["charging"].sum(-1)
+        collisions += info["collision"].sum(-1)
+        was = info["charging"].copy()
+        steps += 1
+    return dict(fm=info["final_metrics"], drained=drained / (steps * U), arrivals=arrivals / U,
+                charging=charging_steps, collisions=collisions / U)
+
+
+def test_env_drained_share_with_tiny_battery():
+    """battery_capacity = 3: a hovering UAV (e ≈ 1) is empty after 3 steps and stays empty."""
+    from sagmcs.config import load_config
+    cfg = load_config("small", ["env.battery_capacity=3"])
+    c = _count_episode(cfg, lambda env: _Constant(env, 0))
+    fm = c["fm"]
+    assert np.all(fm["drained_share"] > 0.9)
+    np.testing.assert_allclose(fm["drained_share"], c["drained"])
+    assert np.all(c["charging"] == 0)                 # nobody starts on a station
+    np.testing.assert_array_equal(fm["station_visits"], 0.0)
+    # a battery that outlasts the episode never drains
+    c = _count_episode(load_config("small", ["env.battery_capacity=1000"]),
+                       lambda env: _Constant(env, 0))
+    np.testing.assert_array_equal(c["fm"]["drained_share"], 0.0)
+
+
+def test_env_station_visits_and_collisions_match_hand_counts():
+    from sagmcs.config import load_config
+    from sagmcs.policies import make_policy
+    cfg = load_config("small")
+    greedy = _count_episode(cfg, lambda env: make_policy("greedy", env))
+    hover = _count_episode(cfg, lambda env: _Constant(env, 0))
+    np.testing.assert_allclose(greedy["fm"]["station_visits"], greedy["arrivals"])
+    assert np.all(greedy["arrivals"] > 0)            # the greedy policy recharges
+    # a UAV stays on a station for several steps: per-step counting would give more
+    assert np.all(greedy["charging"] > greedy["arrivals"] * cfg.env.num_uavs)
+    np.testing.assert_array_equal(hover["fm"]["station_visits"], 0.0)
+    assert np.all(greedy["fm"]["station_visits"] > hover["fm"]["station_visits"])
+    east = _count_episode(cfg, lambda env: _Constant(env, 9))
+    assert np.all(east["collisions"] > 0)            # everyone reaches the east edge
+    np.testing.assert_allclose(east["fm"]["collisions"], east["collisions"])
+    np.testing.assert_allclose(greedy["fm"]["collisions"], greedy["collisions"])
+
+
+def test_evaluate_policy_returns_diagnostics():
+    from sagmcs.config import load_config
+    from sagmcs.env.metrics import DIAGNOSTIC_NAMES
+    from sagmcs.rollout import evaluate_policy
+    cfg = load_config("small", ["env.battery_capacity=3"])
+    out = evaluate_policy(cfg, lambda env: _Constant(env, 0), episodes=2, seed=5)
+    assert set(out) == set(METRIC_NAMES) | set(DIAGNOSTIC_NAMES)
+    assert all(v.shape == (2,) for v in out.values())
+    # batch 0 of the evaluation is SagMcsEnv(seed=5): the same episodes as counting by hand
+    c = _count_episode(cfg, lambda env: _Constant(env, 0), num_envs=2, seed=5)
+    np.testing.assert_allclose(out["drained_share"], c["drained"])
+    assert np.all(out["drained_share"] > 0)
+    assert set(summarize(out)) == set(out)

@@ -7,6 +7,7 @@ import pytest
 from gymnasium import spaces
 
 import sagmcs
+from sagmcs.env.metrics import DIAGNOSTIC_NAMES
 from sagmcs.env.pettingzoo_env import SagMcsParallelEnv
 
 import pettingzoo.test as pettingzoo_test  # noqa: E402
@@ -120,7 +121,7 @@ def test_episode_ends_after_T_steps():
     assert env.agents == []
     for a in env.possible_agents:
         fm = infos[a]["final_metrics"]
-        assert set(fm) == {"reward", "cfe", "coverage", "fairness", "energy"}
+        assert set(fm) == {"reward", "cfe", "coverage", "fairness", "energy", *DIAGNOSTIC_NAMES}
         assert all(type(v) is float for v in fm.values())
     with pytest.raises(ValueError):
         env.step({})

@@ -17,11 +17,12 @@ import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
 
+from sagmcs.env import metrics as env_metrics
 from sagmcs.train.rundir import RunDir, read_jsonl
 from services.api import evaluator_pb2 as pb
 from services.api import evaluator_pb2_grpc as pb_grpc
-from services.grpc_server import (METRIC_NAMES, SERVICE_NAME, NotReady, RunDirSource,
-                                  serve)
+from services.grpc_server import (DIAGNOSTIC_NAMES, METRIC_NAMES, SERVICE_NAME, NotReady,
+                                  RunDirSource, serve)
 
 DEADLINE = 20.0   # seconds; every call and stream in these tests is bounded by it
 INVALID = grpc.StatusCode.INVALID_ARGUMENT
@@ -76,15 +77,27 @@ class FakeSource:
             raise NotReady("no weights yet")
         self.entered.set()
         assert self.gate.wait(DEADLINE)
-        return {m: {"mean": 1.0, "std": 0.0} for m in METRIC_NAMES} | {
+        return {m: {"mean": 1.0, "std": 0.0} for m in METRIC_NAMES} | diagnostics(2) | {
             "weights_version": 2, "updates": 2, "episodes": episodes, "seed": seed or 0,
             "comm_dropout": dropout or 0.0}
 
 
-def record(updates: int) -> dict:
+def diagnostics(updates: int) -> dict:
+    """Distinct diagnostic values of an evaluation at ``updates`` (none of them 0)."""
+    return {name: {"mean": updates + 0.125 * (i + 1) * (-1) ** i, "std": 0.0625 * (i + 1)}
+            for i, name in enumerate(DIAGNOSTIC_NAMES)}
+
+
+def record(updates: int, with_diagnostics: bool = True) -> dict:
     return {"step": 10 * updates, "episode": updates, "updates": updates,
             "weights_version": updates, "time": time.time(),
-            **{m: {"mean": float(updates), "std": 0.5} for m in METRIC_NAMES}}
+            **{m: {"mean": float(updates), "std": 0.5} for m in METRIC_NAMES},
+            **(diagnostics(updates) if with_diagnostics else {})}
+
+
+def diagnostics_of(message) -> dict:
+    return {name: {"mean": getattr(message.diagnostics, name).mean,
+                   "std": getattr(message.diagnostics, name).std} for name in DIAGNOSTIC_NAMES}
 
 
 # ------------------------------------------------------------------------------ every RPC
@@ -108,6 +121,8 @@ def test_status_latest_history_of_a_run_dir(trained_run):
         for name in METRIC_NAMES:
             metric = getattr(latest.metrics, name)
             assert (metric.mean, metric.std) == (lines[-1][name]["mean"], lines[-1][name]["std"])
+        assert set(DIAGNOSTIC_NAMES) <= lines[-1].keys()     # the trainer records them
+        assert diagnostics_of(latest) == {k: lines[-1][k] for k in DIAGNOSTIC_NAMES}
         assert (latest.step, latest.episode, latest.weights_version, latest.time) == \
             (lines[-1]["step"], lines[-1]["episode"], lines[-1]["weights_version"], lines[-1]["time"])
 
@@ -132,6 +147,9 @@ def test_evaluate_reproduces_the_final_evaluation(trained_run):
                                                               result.counters.updates)
         for name in METRIC_NAMES:
             assert getattr(r.metrics, name).mean == pytest.approx(final[name]["mean"])
+        for name in DIAGNOSTIC_NAMES:
+            assert getattr(r.diagnostics, name).mean == pytest.approx(final[name]["mean"])
+            assert getattr(r.diagnostics, name).std == pytest.approx(final[name]["std"])
         other = stub.Evaluate(pb.EvaluateRequest(episodes=1, seed=7, comm_dropout=0.0),
                               timeout=DEADLINE)
         assert (other.episodes, other.seed, other.comm_dropout) == (1, 7, 0.0)
@@ -149,10 +167,38 @@ def test_watch_receives_an_evaluation_appended_while_watching(run_copy):
         new = next(stream)
         assert (new.index, new.updates) == (n, first.updates + 8)
         assert new.metrics.cfe.mean == float(first.updates + 8)
+        assert diagnostics_of(new) == diagnostics(first.updates + 8)
         stream.cancel()
         with pytest.raises(grpc.RpcError) as info:
             next(stream)
         assert info.value.code() == grpc.StatusCode.CANCELLED
+
+
+def test_diagnostics_come_through_every_rpc_and_old_records_give_empty_ones():
+    assert DIAGNOSTIC_NAMES == env_metrics.DIAGNOSTIC_NAMES
+    assert METRIC_NAMES == env_metrics.METRIC_NAMES          # Metrics keeps exactly its 5 fields
+    old, new = record(1, with_diagnostics=False), record(3)
+    source = FakeSource([old, new])
+    empty = {name: {"mean": 0.0, "std": 0.0} for name in DIAGNOSTIC_NAMES}
+    with running(source) as (stub, _, _):
+        latest = stub.GetLatestEvaluation(pb.GetLatestEvaluationRequest(), timeout=DEADLINE)
+        assert diagnostics_of(latest) == diagnostics(3)
+        assert latest.diagnostics.drained_share.mean == 3.125
+        assert latest.diagnostics.station_visits.mean == 2.75
+        assert latest.diagnostics.collisions.std == 0.1875
+        assert latest.metrics.cfe.mean == 3.0                 # the metrics are unchanged
+        listed = stub.ListEvaluations(pb.ListEvaluationsRequest(), timeout=DEADLINE).evaluations
+        assert [diagnostics_of(e) for e in listed] == [empty, diagnostics(3)]
+        assert all(listed[0].diagnostics.HasField(name) for name in DIAGNOSTIC_NAMES)
+        stream = stub.WatchEvaluations(pb.WatchEvaluationsRequest(include_latest=True),
+                                       timeout=DEADLINE)
+        assert diagnostics_of(next(stream)) == diagnostics(3)
+        source.records.append(record(5))
+        assert diagnostics_of(next(stream)) == diagnostics(5)
+        stream.cancel()
+        answer = stub.Evaluate(pb.EvaluateRequest(episodes=1), timeout=DEADLINE)
+        assert diagnostics_of(answer) == diagnostics(2)
+        assert answer.metrics.reward.mean == 1.0
 
 
 def test_watch_ends_when_the_server_stops():

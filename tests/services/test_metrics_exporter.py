@@ -11,8 +11,9 @@ import pytest
 from prometheus_client import REGISTRY
 from prometheus_client.parser import text_string_to_metric_families
 
+from sagmcs.env.metrics import DIAGNOSTIC_NAMES
 from sagmcs.train.rundir import read_jsonl
-from services.metrics import METRIC_FAMILIES, POLICY_LAG_BUCKETS, MetricsExporter
+from services.metrics import METRIC_FAMILIES, POLICY_LAG_BUCKETS, REWARD_TERMS, MetricsExporter
 
 REQUIRED = {  # DESIGN §4.4 and the learner's time, name as exposed → type
     "sagmcs_eval_cfe": "gauge", "sagmcs_eval_coverage": "gauge", "sagmcs_eval_fairness": "gauge",
@@ -23,7 +24,15 @@ REQUIRED = {  # DESIGN §4.4 and the learner's time, name as exposed → type
     "sagmcs_replay_size": "gauge", "sagmcs_weights_version": "gauge",
     "sagmcs_policy_lag": "histogram", "sagmcs_actor_restarts_total": "counter",
     "sagmcs_learner_update_seconds_total": "counter", "sagmcs_learner_wait_seconds_total": "counter",
+    # behaviour diagnostics of the latest evaluation
+    "sagmcs_eval_drained_share": "gauge", "sagmcs_eval_station_visits": "gauge",
+    "sagmcs_eval_collisions": "gauge", "sagmcs_eval_reward_term": "gauge",
 }
+#: diagnostic key of an evaluation record → (metric name, labels) it sets.
+DIAGNOSTIC_SERIES = {"drained_share": ("sagmcs_eval_drained_share", {}),
+                     "station_visits": ("sagmcs_eval_station_visits", {}),
+                     "collisions": ("sagmcs_eval_collisions", {}),
+                     **{t: ("sagmcs_eval_reward_term", {"term": t}) for t in REWARD_TERMS}}
 
 
 def scrape(port: int) -> str:
@@ -75,6 +84,9 @@ def test_scrape_has_every_metric_with_its_type(exporter, trained_run):
     assert value("sagmcs_eval_cfe") == latest["cfe"]["mean"]
     assert value("sagmcs_eval_episode_reward") == latest["reward"]["mean"]
     assert value("sagmcs_eval_energy") == latest["energy"]["mean"]
+    assert set(DIAGNOSTIC_NAMES) <= latest.keys()          # the trainer records them
+    for key, (name, labels) in DIAGNOSTIC_SERIES.items():
+        assert value(name, **labels) == latest[key]["mean"], key
     assert value("sagmcs_env_steps_total") == result.counters.env_steps
     assert value("sagmcs_episodes_total") == result.counters.episodes
     assert value("sagmcs_learner_updates_total") == result.counters.updates
@@ -92,6 +104,34 @@ def test_scrape_has_every_metric_with_its_type(exporter, trained_run):
     assert lag[("sagmcs_policy_lag_bucket", (("le", "4.0"),))] == 4
     assert lag[("sagmcs_policy_lag_bucket", (("le", "+Inf"),))] == 5
     assert len([k for k in lag if k[0] == "sagmcs_policy_lag_bucket"]) == len(POLICY_LAG_BUCKETS) + 1
+
+
+def test_diagnostic_gauges(exporter):
+    assert set(DIAGNOSTIC_SERIES) == set(DIAGNOSTIC_NAMES)
+    port = exporter.start_http()
+    fams = families(scrape(port))     # before any evaluation: every series is there, at 0
+    for key, (name, labels) in DIAGNOSTIC_SERIES.items():
+        assert samples(fams[name])[(name, tuple(labels.items()))] == 0.0, key
+    assert "reward term" in fams["sagmcs_eval_reward_term"].documentation
+    given = {"drained_share": 0.125, "station_visits": 1.5, "collisions": 0.25, "r_self": 0.0625,
+             "r_swarm": 0.1875, "r_charge": -0.75, "r_energy": -0.046875, "shaping": 0.015625}
+    exporter.update_from_evaluation({"cfe": {"mean": 0.5, "std": 0.1},
+                                     **{k: {"mean": v, "std": 0.01} for k, v in given.items()}})
+    fams = families(scrape(port))
+    for key, (name, labels) in DIAGNOSTIC_SERIES.items():
+        assert samples(fams[name])[(name, tuple(labels.items()))] == given[key], key
+    assert samples(fams["sagmcs_eval_reward_term"]).keys() == {
+        ("sagmcs_eval_reward_term", (("term", t),)) for t in REWARD_TERMS}
+    # an older record without diagnostics updates the metrics and leaves the diagnostics be
+    exporter.update_from_evaluation({"cfe": {"mean": 0.75, "std": 0.1}})
+    exporter.update_from_evaluation({"collisions": 2.0, "metrics": {"r_self": {"mean": 0.5}}})
+    fams = families(scrape(port))
+    assert samples(fams["sagmcs_eval_cfe"])[("sagmcs_eval_cfe", ())] == 0.75
+    assert samples(fams["sagmcs_eval_collisions"])[("sagmcs_eval_collisions", ())] == 2.0
+    assert samples(fams["sagmcs_eval_drained_share"])[("sagmcs_eval_drained_share", ())] == 0.125
+    terms = samples(fams["sagmcs_eval_reward_term"])
+    assert terms[("sagmcs_eval_reward_term", (("term", "r_self"),))] == 0.5
+    assert terms[("sagmcs_eval_reward_term", (("term", "r_charge"),))] == -0.75
 
 
 def test_counters_follow_totals(exporter):
@@ -135,7 +175,8 @@ def test_promtool_check_metrics(exporter):
                                    "actor_restarts": 1, "learner_update_s": 1.5,
                                    "learner_wait_s": 0.1})
     exporter.update_from_evaluation({m: {"mean": 0.5, "std": 0.1}
-                                     for m in ("reward", "cfe", "coverage", "fairness", "energy")})
+                                     for m in ("reward", "cfe", "coverage", "fairness", "energy",
+                                               *DIAGNOSTIC_NAMES)})
     text = scrape(exporter.start_http())
     proc = subprocess.run(["promtool", "check", "metrics"], input=text, capture_output=True,
                           text=True, timeout=30)

@@ -26,7 +26,9 @@ def test_prometheus_scrapes_the_exporter(tmp_path):
     exporter = MetricsExporter()
     metrics_port = exporter.start_http("127.0.0.1", 0)
     exporter.update_from_evaluation({"cfe": {"mean": 0.4242, "std": 0.1},
-                                     "reward": {"mean": 12.5, "std": 1.0}})
+                                     "reward": {"mean": 12.5, "std": 1.0},
+                                     "drained_share": {"mean": 0.125, "std": 0.0},
+                                     "r_charge": {"mean": -0.75, "std": 0.25}})
     exporter.update_from_training({"updates": 37, "env_steps": 1200, "loss": 0.5})
     web_port = free_port()
     config = tmp_path / "prometheus.yml"
@@ -57,6 +59,11 @@ def test_prometheus_scrapes_the_exporter(tmp_path):
         assert float(result[0]["value"][1]) == pytest.approx(0.4242)
         updates = query("sagmcs_learner_updates_total")
         assert updates and float(updates[0]["value"][1]) == 37
+        drained = query("sagmcs_eval_drained_share")
+        assert drained and float(drained[0]["value"][1]) == 0.125
+        terms = {r["metric"]["term"]: float(r["value"][1]) for r in query("sagmcs_eval_reward_term")}
+        assert terms == {"r_self": 0.0, "r_swarm": 0.0, "r_charge": -0.75, "r_energy": 0.0,
+                         "shaping": 0.0}
         targets = json.loads(urllib.request.urlopen(
             f"http://127.0.0.1:{web_port}/api/v1/targets", timeout=5).read())
         assert targets["data"]["activeTargets"][0]["health"] == "up"

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from sagmcs.train.rundir import read_jsonl
-from services.grpc_server import METRIC_NAMES, RunDirSource, serve
+from sagmcs.train.rundir import RunDir, read_jsonl
+from services.grpc_server import DIAGNOSTIC_NAMES, METRIC_NAMES, RunDirSource, serve
 
 ROOT = Path(__file__).resolve().parents[2]
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
@@ -62,7 +62,8 @@ def test_status_and_latest_json(server, trained_run):
     proc = query("latest", "--target", target, "--json")
     assert proc.returncode == 0, proc.stderr
     latest, expected = json.loads(proc.stdout), read_jsonl(path / "evaluations.jsonl")[-1]
-    for key in ("step", "episode", "updates", "weights_version", *METRIC_NAMES):
+    for key in ("step", "episode", "updates", "weights_version", *METRIC_NAMES,
+                *DIAGNOSTIC_NAMES):
         assert latest[key] == expected[key], key
 
 
@@ -94,17 +95,66 @@ def test_evaluate_json(server, trained_run):
     assert (answer["episodes"], answer["seed"], answer["comm_dropout"]) == (2, 3, 0.25)
     assert answer["weights_version"] == trained_run[1].counters.weights_version
     assert set(answer["cfe"]) == {"mean", "std"}
+    for name in DIAGNOSTIC_NAMES:
+        assert set(answer[name]) == {"mean", "std"}, name
 
 
 def test_tables(server):
     for argv, words in ((["status"], ["training status", "env steps", "evaluator"]),
-                        (["latest"], ["latest evaluation", "cfe"]),
-                        (["history"], ["evaluations (", "coverage"]),
-                        (["evaluate", "--episodes", 1], ["evaluation of weights version", "±"])):
+                        (["latest"], ["latest evaluation", "cfe", "behaviour diagnostics",
+                                      "drained", "station visits", "collisions"]),
+                        (["history"], ["evaluations (", "coverage", "behaviour diagnostics",
+                                       "drained"]),
+                        (["evaluate", "--episodes", 1], ["evaluation of weights version", "±",
+                                                         "behaviour diagnostics", "r_charge"])):
         proc = query(*argv, "--target", server[0])
         assert proc.returncode == 0, proc.stderr
         for word in words:
             assert word in proc.stdout, (argv, proc.stdout)
+
+
+DIAGNOSTICS = {"drained_share": {"mean": 0.125, "std": 0.0625},
+               "station_visits": {"mean": 1.5, "std": 0.5},
+               "collisions": {"mean": 0.25, "std": 0.125},
+               "r_self": {"mean": 0.0625, "std": 0.03125}, "r_swarm": {"mean": 0.1875, "std": 0.0},
+               "r_charge": {"mean": -0.75, "std": 0.25}, "r_energy": {"mean": -0.046875, "std": 0.0},
+               "shaping": {"mean": 0.015625, "std": 0.0078125}}
+
+
+def test_diagnostics_of_new_and_old_records(run_copy):
+    """The values an evaluation record carries come out in --json and the tables; a record from
+    before the diagnostics gives zeros."""
+    assert set(DIAGNOSTICS) == set(DIAGNOSTIC_NAMES)
+    rows = read_jsonl(run_copy / "evaluations.jsonl")
+    top = rows[-1]["updates"]
+    old = {k: v for k, v in rows[-1].items() if k not in DIAGNOSTIC_NAMES}
+    RunDir(run_copy).append_evaluation({**old, "updates": top + 8})
+    RunDir(run_copy).append_evaluation({**rows[-1], **DIAGNOSTICS, "updates": top + 16})
+    srv, port = serve(RunDirSource(run_copy), poll_interval=0.05)
+    target = f"127.0.0.1:{port}"
+    try:
+        proc = query("history", "--target", target, "--json", "--limit", 2)
+        assert proc.returncode == 0, proc.stderr
+        before, after = json.loads(proc.stdout)["evaluations"]
+        assert {k: after[k] for k in DIAGNOSTIC_NAMES} == DIAGNOSTICS
+        assert {k: before[k] for k in DIAGNOSTIC_NAMES} == {
+            k: {"mean": 0.0, "std": 0.0} for k in DIAGNOSTIC_NAMES}
+        for key in METRIC_NAMES:
+            assert after[key] == rows[-1][key], key
+
+        proc = query("latest", "--target", target)
+        assert proc.returncode == 0, proc.stderr
+        for cell in ("12.5%", "1.50", "0.25", "+0.0625", "+0.1875", "-0.7500", "-0.0469",
+                     "+0.0156"):
+            assert cell in proc.stdout, (cell, proc.stdout)
+
+        proc = query("watch", "--target", target, "--include-latest", "--count", 1)
+        assert proc.returncode == 0, proc.stderr
+        line = proc.stdout.strip()
+        assert f"#{len(rows) + 1} updates {top + 16}" in line
+        assert "drained 12.5%, station visits 1.50, collisions 0.25" in line, line
+    finally:
+        srv.stop(None).wait(5)
 
 
 @pytest.mark.parametrize("argv, field", [

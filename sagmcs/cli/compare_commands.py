@@ -1,0 +1,162 @@
+"""``sagmcs compare`` (policies on the same held-out worlds, with statistics) and
+``sagmcs export`` (a checkpoint's policy as a weights-only file)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+from sagmcs.cli.common import UsageError, console
+
+
+def _label(path: str, taken: set[str]) -> str:
+    """A short name: the run directory, ``run/best`` for run/checkpoints/best.pt, or the stem."""
+    from pathlib import Path
+    p = Path(path)
+    if p.is_dir():
+        name = p.resolve().name
+    elif p.parent.name == "checkpoints":
+        name = f"{p.parent.parent.resolve().name}/{p.stem}"
+    else:
+        name = p.stem
+    label, i = name, 2
+    while label in taken:
+        label, i = f"{name} #{i}", i + 1
+    return label
+
+
+def _policies(args):
+    """[(label, config, payload or None, reference policy name or None)] in the given order,
+    all on the world config of the first checkpoint (or of --preset/--config/--set)."""
+    from sagmcs.config import load_config
+    from sagmcs.train.checkpoint import load_checkpoint
+    checkpoints = args.checkpoint or []
+    if not checkpoints and not args.policy:
+        raise UsageError("compare: give at least one --checkpoint PATH or --policy random|greedy")
+    loaded = [(path, *load_checkpoint(path)) for path in checkpoints]
+    if args.preset or args.config or args.set:
+        base = load_config(args.config or args.preset or (loaded[0][1] if loaded else "paper"),
+                           args.set or [])
+    elif loaded:
+        base = loaded[0][1]
+    else:
+        raise UsageError("compare: give --preset (or --config) when comparing reference policies only")
+    out, taken = [], set()
+    for path, stored, _ in loaded:
+        cfg = replace(base, model=stored.model, learning=stored.learning)
+        _, payload = load_checkpoint(path, expect=cfg)
+        label = _label(path, taken)
+        taken.add(label)
+        out.append((label, cfg, payload, None))
+    for name in args.policy or []:
+        if name in taken:
+            raise UsageError(f"--policy: {name} given twice")
+        taken.add(name)
+        out.append((name, base, None, name))
+    return base, out
+
+
+def cmd_compare(args) -> int:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from sagmcs.compare import COMPARE_METRICS, compare
+    from sagmcs.policies import make_policy
+    from sagmcs.rollout import evaluate_policy
+    from sagmcs.seeds import check_eval_seed
+    from sagmcs.train.serial import evaluate_network
+
+    check_eval_seed(args.seed, -(-args.episodes // 64))
+    if args.dropout is not None and not 0.0 <= args.dropout <= 1.0:
+        raise UsageError(f"--dropout: must be a probability in [0, 1], got {args.dropout}")
+    base, policies = _policies(args)
+    steps = len(policies) * args.episodes * base.env.episode_length
+    columns = (TextColumn("[bold]compare[/] {task.fields[policy]}"), BarColumn(),
+               MofNCompleteColumn(), TextColumn("env steps"), TimeElapsedColumn())
+    runs = []
+    with Progress(*columns, console=console(stderr=True), disable=args.json) as progress:
+        task = progress.add_task("compare", total=steps, policy="")
+        advance = lambda n: progress.advance(task, n)  # noqa: E731
+        for label, cfg, payload, name in policies:
+            progress.update(task, policy=label)
+            if payload is None:
+                result = evaluate_policy(cfg, lambda env, n=name: make_policy(n, env, seed=args.seed),
+                                         args.episodes, seed=args.seed, dropout=args.dropout,
+                                         on_step=advance)
+            else:
+                learner = payload["learner"]
+                result = evaluate_network(cfg, learner["model"], float(learner.get("alpha", 0.1)),
+                                          args.episodes, args.seed, dropout=args.dropout,
+                                          on_step=advance)
+            runs.append((label, result))
+    rows = compare(runs)
+    dropout = base.env.comm_dropout if args.dropout is None else args.dropout
+    if args.json:
+        print(json.dumps({"preset": base.preset, "episodes": args.episodes, "seed": args.seed,
+                          "comm_dropout": dropout, "policies": rows}))
+        return 0
+    console().print(_table(f"{len(rows)} policies on {base.preset}, {args.episodes} held-out "
+                           f"episodes (seed {args.seed}), comm dropout {dropout:g}",
+                           rows, COMPARE_METRICS))
+    first = rows[0]["policy"]
+    console().print(f"mean ± std, [95 % CI of the mean], p: Welch's t-test against {first} "
+                    "(--json also has each p-value against greedy)")
+    return 0
+
+
+def _table(title: str, rows, metrics):
+    from rich.table import Table
+    table = Table(title=title)
+    table.add_column("policy")
+    for name in metrics:
+        table.add_column(name, justify="right")
+    for row in rows:
+        cells = []
+        for name in metrics:
+            m = row["metrics"][name]
+            text = f"{m['mean']:.3f} ± {m['std']:.3f}\n[{m['ci95'][0]:.3f}, {m['ci95'][1]:.3f}]"
+            if m["p_vs_first"] is not None:
+                text += f"\np {m['p_vs_first']:.2g}"
+            cells.append(text)
+        table.add_row(row["policy"], *cells)
+    return table
+
+
+def cmd_export(args) -> int:
+    from sagmcs.train.checkpoint import export_policy
+    card = {}
+    if args.card:
+        try:
+            card = json.loads(open(args.card).read())
+        except (OSError, ValueError) as exc:
+            raise UsageError(f"--card: cannot read a JSON object from {args.card} ({exc})") from None
+        if not isinstance(card, dict):
+            raise UsageError(f"--card: {args.card} must hold a JSON object")
+    path = export_policy(args.checkpoint, args.out, card)
+    console().print(f"policy written to {path} ({path.stat().st_size / 1e6:.2f} MB)")
+    return 0
+
+
+def add_parsers(sub) -> None:
+    from sagmcs.cli.common import positive_int
+
+    p = sub.add_parser("compare", help="compare checkpoints and reference policies on the same "
+                                       "held-out worlds, with confidence intervals and p-values")
+    p.add_argument("--checkpoint", action="append", metavar="PATH",
+                   help="checkpoint file, run directory or exported policy (repeatable)")
+    p.add_argument("--policy", action="append", choices=["random", "greedy"],
+                   help="a reference policy (repeatable)")
+    p.add_argument("--preset", help="world preset (default: the first checkpoint's config)")
+    p.add_argument("--config", help="world config file (default: the first checkpoint's)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE")
+    p.add_argument("--episodes", type=positive_int, default=128)
+    p.add_argument("--seed", type=int, default=2026, help="first evaluation seed (held out: "
+                   "training worlds use seeds >= 2**32)")
+    p.add_argument("--dropout", type=float, help="comm dropout (default: the config's)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("export", help="write a checkpoint's policy as a weights-only file")
+    p.add_argument("--checkpoint", required=True, help="checkpoint file or run directory")
+    p.add_argument("--out", required=True, help="output .pt path")
+    p.add_argument("--card", help="JSON file with the model card to embed")
+    p.set_defaults(func=cmd_export)

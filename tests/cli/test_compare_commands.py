@@ -1,0 +1,74 @@
+"""``sagmcs compare`` and ``sagmcs export`` as a user runs them."""
+
+import json
+
+import pytest
+import torch
+
+from cli_helpers import QUICK, run  # tests/cli is on sys.path (pytest rootdir-less import)
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    path = tmp_path_factory.mktemp("compare") / "run"
+    run("train", "--serial", "--preset", "tiny", "--episodes", "4", "--run-dir", str(path), *QUICK)
+    return path
+
+
+def test_compare_json_same_worlds_and_statistics(run_dir):
+    out = json.loads(run("compare", "--checkpoint", str(run_dir), "--policy", "greedy", "--policy",
+                         "random", "--episodes", "6", "--seed", "40", "--json").stdout)
+    assert out["episodes"] == 6 and out["seed"] == 40
+    labels = [row["policy"] for row in out["policies"]]
+    assert labels == ["run", "greedy", "random"]
+    cfe = {row["policy"]: row["metrics"]["cfe"] for row in out["policies"]}
+    assert all(m["n"] == 6 for m in cfe.values())
+    assert cfe["run"]["p_vs_first"] is None and 0 <= cfe["greedy"]["p_vs_first"] <= 1
+    assert cfe["random"]["p_vs_greedy"] is not None
+    lo, hi = cfe["greedy"]["ci95"]
+    assert lo < cfe["greedy"]["mean"] < hi
+    # greedy on its own on the same seeds gives the same numbers: the worlds are shared
+    alone = json.loads(run("compare", "--preset", "tiny", "--policy", "greedy", "--episodes", "6",
+                           "--seed", "40", "--json", *QUICK[:2]).stdout)
+    assert alone["policies"][0]["metrics"]["cfe"]["mean"] == pytest.approx(cfe["greedy"]["mean"])
+    assert "drained_share" in out["policies"][0]["metrics"]
+
+
+def test_compare_table(run_dir):
+    proc = run("compare", "--checkpoint", str(run_dir / "checkpoints" / "latest.pt"), "--policy",
+               "greedy", "--episodes", "3", "--seed", "7")
+    assert "run/latest" in proc.stdout and "greedy" in proc.stdout and "Welch" in proc.stdout
+
+
+@pytest.mark.parametrize("args, message", [
+    ((), "give at least one --checkpoint"),
+    (("--policy", "greedy"), "give --preset"),
+    (("--preset", "tiny", "--policy", "greedy", "--seed", str(2**32 - 1)), "evaluation seeds"),
+    (("--preset", "tiny", "--policy", "greedy", "--dropout", "2"), "--dropout"),
+    (("--checkpoint", "/nonexistent/x.pt"), "no such file"),
+])
+def test_compare_bad_input_is_one_line(args, message):
+    proc = run("compare", *args, rc=2)
+    assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_export_is_weights_only_and_evaluates_like_the_checkpoint(run_dir, tmp_path):
+    card = tmp_path / "card.json"
+    card.write_text(json.dumps({"command": "sagmcs train …", "commit": "abc1234"}))
+    out = tmp_path / "policy.pt"
+    run("export", "--checkpoint", str(run_dir), "--out", str(out), "--card", str(card))
+    payload = torch.load(out, weights_only=True)
+    assert payload["format"] == "sagmcs-policy-v1" and payload["card"]["commit"] == "abc1234"
+    assert "optimizer" not in payload and set(payload) >= {"config", "model", "alpha"}
+    evals = [json.loads(run("evaluate", "--checkpoint", str(p), "--episodes", "2", "--seed", "3",
+                            "--json").stdout)["rows"][0]["metrics"] for p in (run_dir, out)]
+    assert evals[0] == evals[1]
+    run("render", "--checkpoint", str(out), "--seed", "3", "--out", str(tmp_path / "ep.gif"))
+    assert (tmp_path / "ep.gif").stat().st_size > 0
+
+
+def test_export_refuses_a_bad_card(run_dir, tmp_path):
+    (tmp_path / "card.json").write_text("[1, 2]")
+    proc = run("export", "--checkpoint", str(run_dir), "--out", str(tmp_path / "p.pt"), "--card",
+               str(tmp_path / "card.json"), rc=2)
+    assert "JSON object" in proc.stderr and not (tmp_path / "p.pt").exists()
