@@ -1,4 +1,5 @@
-"""Learning curves from a run directory: evaluation CFE and reward against episodes."""
+"""Learning curves from run directories: evaluation CFE, episodic reward and the drained share
+against training episodes."""
 
 from __future__ import annotations
 
@@ -7,42 +8,55 @@ from pathlib import Path
 from sagmcs.files import atomic_write
 from sagmcs.train.rundir import RunDir, read_jsonl
 
+PANELS = (("cfe", "CFE"), ("reward", "episodic reward"),
+          ("drained_share", "share of UAV-steps drained"))
+COLOURS = ("tab:blue", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
 
-def plot_learning_curves(run_dir: str | Path, out: str | Path,
+
+def plot_learning_curves(run_dirs: str | Path | list[str | Path], out: str | Path,
                          references: dict[str, dict[str, dict[str, float]]] | None = None) -> Path:
-    """PNG with evaluation CFE and episodic reward (mean ± std) against training episodes, the
-    training batches' reward behind them, and optional horizontal reference lines (e.g. random and
-    greedy summaries keyed by name)."""
+    """PNG with evaluation metrics (mean, and ± std for a single run) against training episodes,
+    one curve per run directory, the training batches behind a single run, and optional
+    horizontal reference lines (e.g. random and greedy summaries keyed by name). The drained-share
+    panel appears when the evaluations record it."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    run = RunDir(run_dir)
-    evals = run.read_evaluations()
-    if not evals:
-        raise ValueError(f"plot: {run.evaluations_file} holds no evaluations yet")
-    training = read_jsonl(run.training_file)
-    fig = Figure(figsize=(10, 4), dpi=110)
+    dirs = [run_dirs] if isinstance(run_dirs, (str, Path)) else list(run_dirs)
+    runs = []
+    for d in dirs:
+        evals = RunDir(d).read_evaluations()
+        if not evals:
+            raise ValueError(f"plot: {RunDir(d).evaluations_file} holds no evaluations yet")
+        runs.append((Path(d).name, evals, read_jsonl(RunDir(d).training_file)))
+    panels = [p for p in PANELS if p[0] != "drained_share"
+              or all("drained_share" in evals[-1] for _, evals, _ in runs)]
+    fig = Figure(figsize=(5 * len(panels), 4), dpi=110)
     FigureCanvasAgg(fig)
-    episodes = [e["episode"] for e in evals]
-    for i, (metric, label) in enumerate((("cfe", "CFE"), ("reward", "episodic reward"))):
-        ax = fig.add_subplot(1, 2, i + 1)
-        if metric == "reward" and training:
-            ax.plot([t["episode"] for t in training], [t["train_reward"] for t in training],
-                    color="0.8", lw=0.8, label="training batches (with exploration)")
-        if metric == "cfe" and training:
-            ax.plot([t["episode"] for t in training], [t["train_cfe"] for t in training],
-                    color="0.8", lw=0.8, label="training batches (with exploration)")
-        mean = [e[metric]["mean"] for e in evals]
-        std = [e[metric]["std"] for e in evals]
-        ax.plot(episodes, mean, color="tab:blue", lw=2, label="evaluation (fixed seeds)")
-        ax.fill_between(episodes, [m - s for m, s in zip(mean, std)],
-                        [m + s for m, s in zip(mean, std)], color="tab:blue", alpha=0.15)
+    single = len(runs) == 1
+    for i, (metric, label) in enumerate(panels):
+        ax = fig.add_subplot(1, len(panels), i + 1)
+        for (name, evals, training), colour in zip(runs, COLOURS * len(runs)):
+            train_key = {"cfe": "train_cfe", "reward": "train_reward"}.get(metric)
+            if single and training and train_key:
+                ax.plot([t["episode"] for t in training], [t[train_key] for t in training],
+                        color="0.8", lw=0.8, label="training batches (with exploration)")
+            points = [(e["episode"], e[metric]["mean"], e[metric]["std"]) for e in evals
+                      if metric in e]
+            episodes, mean, std = (list(v) for v in zip(*points))
+            ax.plot(episodes, mean, color=colour, lw=2 if single else 1.4,
+                    label="evaluation (fixed seeds)" if single else name)
+            if single:
+                ax.fill_between(episodes, [m - s for m, s in zip(mean, std)],
+                                [m + s for m, s in zip(mean, std)], color=colour, alpha=0.15)
         for (name, summary), colour in zip((references or {}).items(), ("tab:red", "tab:green")):
-            ax.axhline(summary[metric]["mean"], color=colour, ls="--", lw=1.2, label=name)
+            if metric in summary:
+                ax.axhline(summary[metric]["mean"], color=colour, ls="--", lw=1.2, label=name)
         ax.set_xlabel("training episodes")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(f"learning curves: {Path(run_dir).name}")
+    title = runs[0][0] if single else f"{len(runs)} runs"
+    fig.suptitle(f"learning curves: {title}")
     fig.tight_layout()
     return atomic_write(Path(out), lambda f: fig.savefig(f, format="png"))
