@@ -94,12 +94,19 @@ def train_distributed(cfg: Config, run_dir: str | Path, num_actors: int | None =
     S = int(num_shards or cfg.services.num_shards)
     if N < 1 or S < 1:
         raise ValueError(f"num_actors and num_shards must be >= 1, got {N} and {S}")
-    if duration is not None and duration <= 0:
+    if duration is not None and not 0 < duration < float("inf"):     # nan fails both
         raise ValueError(f"duration: expected seconds > 0, got {duration}")
+    for name, value in (("metrics_port", metrics_port), ("grpc_port", grpc_port)):
+        if value is not None and not 0 <= value <= 65535:
+            raise ValueError(f"{name}: expected a port in [0, 65535], got {value}")
     run = RunDir(run_dir)
     run.prepare(cfg, resume=resume)
-    started_ray = start_ray(address)
+    started_ray = driving = False
     try:
+        if resume:      # a checkpoint that does not load: one line here, not a failed learner
+            from sagmcs.train.checkpoint import load_checkpoint
+            load_checkpoint(run.latest_checkpoint(), expect=cfg)
+        started_ray = start_ray(address)
         from sagmcs.models import build_model
         hidden = getattr(build_model(cfg.model, cfg.env), "hidden_size", 0)
         capacity = shard_capacity(cfg, S, hidden)
@@ -124,7 +131,12 @@ def train_distributed(cfg: Config, run_dir: str | Path, num_actors: int | None =
         if metrics_port is not None:
             from services.metrics import MetricsExporter
             exporter = MetricsExporter()
-            exporter.port = exporter.start_http(metrics_host or cfg.services.bind_host, metrics_port)
+            host = metrics_host or cfg.services.bind_host
+            try:
+                exporter.port = exporter.start_http(host, metrics_port)
+            except OSError as exc:
+                raise OSError(f"metrics: cannot bind {host}:{metrics_port} "
+                              f"({exc.strerror or exc})") from None
         server = None
         if grpc_port is not None:
             from services.grpc_server import serve
@@ -138,6 +150,7 @@ def train_distributed(cfg: Config, run_dir: str | Path, num_actors: int | None =
                 report = on_progress
                 on_progress = lambda row: report({**row, "grpc_port": port})  # noqa: E731
         try:
+            driving = True
             return _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s,
                           updates_per_call or max(1, ln.updates_per_episode),
                           store, shards, learner, actors, evaluator, exporter)
@@ -146,6 +159,10 @@ def train_distributed(cfg: Config, run_dir: str | Path, num_actors: int | None =
                 exporter.stop_http()
             if server is not None:
                 server.stop(1.0)
+    except BaseException:
+        if not (resume or driving):
+            run.discard()     # a new run that failed to start: the same command can run again
+        raise
     finally:
         if started_ray:
             ray.shutdown()
@@ -163,6 +180,7 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
     counters.evaluations = len(history) if resume else 0
     target = ln.episodes
     started = last_save = last_stats = time.monotonic()
+    checkpointed = run.latest_checkpoint() is not None
     deadline = None if duration is None else started + duration
     steps0, updates0 = counters.env_steps, counters.updates
     next_batch = counters.episodes // E
@@ -320,7 +338,8 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
                     if ("stats", id(s)) not in busy:
                         submit("stats", s, s.handle.stats.remote())
                 last_stats = now
-            if now - last_save > checkpoint_every_s:
+            if now - last_save > checkpoint_every_s or (not checkpointed and counters.updates > 0):
+                checkpointed = True       # the first one right after the first updates
                 try:
                     save()
                 except ray.exceptions.RayTaskError as exc:
@@ -370,7 +389,7 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
 # ------------------------------------------------------------------------------------ CLI
 
 def build_parser() -> argparse.ArgumentParser:
-    from sagmcs.cli.common import add_config_args, positive_int
+    from sagmcs.cli.common import add_config_args, port, positive_float, positive_int
     p = argparse.ArgumentParser(prog="sagmcs train", description="distributed training on Ray "
                                 "(use --serial for the single-process trainer)")
     add_config_args(p)
@@ -379,13 +398,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--num-shards", type=positive_int, help="replay shards (services.num_shards)")
     group = p.add_mutually_exclusive_group()
     group.add_argument("--episodes", type=positive_int, help="training episodes (learning.episodes)")
-    group.add_argument("--duration", type=float, help="train for this many seconds instead")
+    group.add_argument("--duration", type=positive_float,
+                       help="train for this many seconds instead")
     p.add_argument("--address", help="join a Ray cluster (auto or HOST:PORT) instead of starting one")
     p.add_argument("--run-dir", help="run directory (default runs/<preset>-<time>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --run-dir")
-    p.add_argument("--metrics-port", type=int, help="serve Prometheus metrics on this port "
+    p.add_argument("--metrics-port", type=port, help="serve Prometheus metrics on this port "
                    "(0: a free one) at services.bind_host while training")
-    p.add_argument("--grpc-port", type=int, help="serve the gRPC query API on this port "
+    p.add_argument("--grpc-port", type=port, help="serve the gRPC query API on this port "
                    "(0: a free one) at services.bind_host while training")
     p.add_argument("--json", action="store_true")
     return p
@@ -402,8 +422,6 @@ def main(argv: list[str] | None = None) -> int:
         if extra:
             args.set = (args.set or []) + extra
         cfg = config_from_args(args)
-        if args.duration is not None and args.duration <= 0:
-            raise UsageError(f"--duration: expected seconds > 0, got {args.duration}")
         run_dir = Path(args.run_dir or f"runs/{cfg.preset}-{time.strftime('%Y%m%d-%H%M%S')}")
 
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -423,11 +441,17 @@ def main(argv: list[str] | None = None) -> int:
                     f"eval CFE {cfe}  α {row.get('alpha', float('nan')):.4f}  "
                     f"restarts {row['restarts']['total']}"))
 
-            result = train_distributed(cfg, run_dir, args.num_actors, args.num_shards, args.episodes,
-                                       args.duration, args.address, args.resume, on_progress,
-                                       metrics_port=args.metrics_port, grpc_port=args.grpc_port)
-    except (UsageError, ConfigError, ValueError) as exc:
-        print(f"sagmcs train: {exc}", file=sys.stderr)
+            try:
+                result = train_distributed(cfg, run_dir, args.num_actors, args.num_shards,
+                                           args.episodes, args.duration, args.address, args.resume,
+                                           on_progress, metrics_port=args.metrics_port,
+                                           grpc_port=args.grpc_port)
+            except BaseException:
+                if not progress.tasks[0].completed:
+                    progress.live.transient = True   # failed at start-up: the error line, no bar
+                raise
+    except (UsageError, ConfigError, ValueError, OSError) as exc:
+        print(f"sagmcs train: error: {exc}", file=sys.stderr)
         return 2
     except TrainingFailed as exc:
         print(f"sagmcs train: error: {exc}; run directory {run_dir}", file=sys.stderr)

@@ -46,6 +46,8 @@ COUNTER_NAMES = tuple(f.name for f in pb.Counters.DESCRIPTOR.fields)
 #: Deadline of an on-demand evaluation when --timeout is not given.
 EVALUATE_TIMEOUT_S = 600.0
 DEFAULT_TIMEOUT_S = 10.0
+#: Largest values of the request fields (int32, int64).
+INT32_MAX, INT64_MAX = 2**31 - 1, 2**63 - 1
 
 
 class QueryError(Exception):
@@ -83,6 +85,20 @@ def _positive(text: str) -> int:
     return value
 
 
+def _integer(low: int, high: int):
+    """An integer in [low, high], at most the range of the request field it fills, so that no
+    value overflows the wire type."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"expected an integer in [{low}, {high}], got {value}")
+        return value
+    return parse
+
+
 def _seconds(text: str) -> float:
     try:
         value = float(text)
@@ -111,16 +127,20 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     sub.add_parser("status", parents=[common], help="counters, versions and components")
     sub.add_parser("latest", parents=[common], help="the latest evaluation")
     p = sub.add_parser("history", parents=[common], help="the evaluation history")
-    p.add_argument("--since-updates", type=int, metavar="N",
+    p.add_argument("--since-updates", type=_integer(0, INT64_MAX), metavar="N",
                    help="only evaluations made at or after N learner updates")
-    p.add_argument("--limit", type=int, default=0, metavar="N", help="only the N most recent")
+    p.add_argument("--limit", type=_integer(0, INT32_MAX), default=0, metavar="N",
+                   help="only the N most recent")
     p = sub.add_parser("watch", parents=[common], help="print evaluations as they arrive")
     p.add_argument("--count", type=_positive, metavar="N", help="stop after N evaluations")
     p.add_argument("--include-latest", action="store_true",
                    help="print the latest existing evaluation first")
     p = sub.add_parser("evaluate", parents=[common], help="evaluate the current policy now")
-    p.add_argument("--episodes", type=int, default=8, help="episodes to run (default 8)")
-    p.add_argument("--seed", type=int, help="seed (default: the run's eval.seed)")
+    # the server judges episodes, seed and dropout; the client only keeps them on the wire
+    p.add_argument("--episodes", type=_integer(-INT32_MAX - 1, INT32_MAX), default=8,
+                   help="episodes to run (default 8)")
+    p.add_argument("--seed", type=_integer(-INT64_MAX - 1, INT64_MAX),
+                   help="seed (default: the run's eval.seed)")
     p.add_argument("--dropout", type=float, help="comm dropout in [0, 1] (default: the run's)")
     return parser
 

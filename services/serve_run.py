@@ -29,24 +29,21 @@ def refresh_metrics(exporter: MetricsExporter, source: RunDirSource) -> None:
 
 
 def main(argv: list[str]) -> int:
+    from sagmcs.cli.common import port, positive_float
     parser = argparse.ArgumentParser(prog="sagmcs serve", description=__doc__.splitlines()[0])
     parser.add_argument("--run-dir", required=True)
     parser.add_argument("--host", default="127.0.0.1", help="interface to bind (default loopback)")
-    parser.add_argument("--grpc-port", type=int, default=50051)
-    parser.add_argument("--metrics-port", type=int, default=9100)
+    parser.add_argument("--grpc-port", type=port, default=50051)
+    parser.add_argument("--metrics-port", type=port, default=9100)
     parser.add_argument("--token", default=os.environ.get("SAGMCS_TOKEN"),
                         help="require this bearer token (default $SAGMCS_TOKEN)")
-    parser.add_argument("--refresh", type=float, default=2.0, help="seconds between metric updates")
+    parser.add_argument("--refresh", type=positive_float, default=2.0,
+                        help="seconds between metric updates")
     args = parser.parse_args(argv)
     if not os.path.isfile(os.path.join(args.run_dir, "config.json")):
         print(f"sagmcs serve: error: --run-dir: {args.run_dir} holds no run (no config.json)",
               file=sys.stderr)
         return 2
-    for name in ("grpc_port", "metrics_port"):
-        if not 0 <= getattr(args, name) <= 65535:
-            print(f"sagmcs serve: error: --{name.replace('_', '-')}: must be a port in [0, 65535]",
-                  file=sys.stderr)
-            return 2
     source = RunDirSource(args.run_dir)
     exporter = MetricsExporter()
     try:

@@ -129,3 +129,18 @@ def test_shaping_discount_must_match_gamma_only_when_shaping_is_on():
     d = load_config("paper")
     assert (d.reward.energy_factor, d.reward.battery_potential, d.reward.station_potential,
             d.learning.explore_to_station_below) == ("all", 0.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("override, message", [
+    ("env.num_uavs=.inf", "env.num_uavs: expected an integer, got inf"),
+    ("env.num_uavs=-.inf", "env.num_uavs: expected an integer, got -inf"),
+    ("env.num_uavs=.nan", "env.num_uavs: expected an integer, got nan"),
+    ("learning.lr=.nan", "learning.lr: expected a finite number, got nan"),
+    ("reward.no_cover_penalty=.inf", "reward.no_cover_penalty: expected a finite number"),
+    ("learning.lr=1" + "0" * 400, "learning.lr: expected a finite number"),
+    ("env.poi_data_range=[1, .inf]", "env.poi_data_range: expected a pair"),
+])
+def test_non_finite_overrides_name_the_field(override, message):
+    with pytest.raises(ConfigError) as err:
+        load_config("tiny", [override])
+    assert message in str(err.value)

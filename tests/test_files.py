@@ -1,5 +1,6 @@
 """Atomic file writes."""
 
+import errno
 import os
 
 import pytest
@@ -25,3 +26,18 @@ def test_write_creates_parent_dirs_and_normal_permissions(tmp_path):
     path = atomic_write(tmp_path / "a" / "b.bin", lambda f: f.write(b"data"))
     assert path.read_bytes() == b"data" and os.listdir(path.parent) == ["b.bin"]
     assert path.stat().st_mode & 0o644 == 0o644
+
+
+def test_a_full_disk_during_the_write_keeps_the_old_file_and_leaves_no_temp(tmp_path):
+    """A checkpoint written when the disk fills up: the previous file stays whole."""
+    path = tmp_path / "latest.pt"
+    path.write_bytes(b"previous checkpoint")
+
+    def full(f):
+        f.write(b"half a checkpoint")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    with pytest.raises(OSError, match="No space left"):
+        atomic_write(path, full)
+    assert path.read_bytes() == b"previous checkpoint"
+    assert os.listdir(tmp_path) == ["latest.pt"]

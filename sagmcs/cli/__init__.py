@@ -1,4 +1,5 @@
-"""The ``sagmcs`` command line. Bad input exits with status 2 and one line naming the problem."""
+"""The ``sagmcs`` command line. Bad input exits with status 2 and one line naming the problem;
+an OS error while running (a full disk …) with status 1 and one line."""
 
 from __future__ import annotations
 
@@ -62,6 +63,11 @@ def main(argv: list[str] | None = None) -> int:
         # Invalid input detected by the env or policies (shapes, seeds, start cells …).
         print(f"sagmcs: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        # A file became unwritable while running (a full disk …); checkpoints are written
+        # atomically, so the previous one is kept.
+        print(f"sagmcs: error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("sagmcs: interrupted", file=sys.stderr)
         return 130

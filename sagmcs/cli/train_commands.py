@@ -41,7 +41,12 @@ def cmd_train(args) -> int:
                 f"{row['env_steps_per_s']:,.0f} env steps/s  {row['updates_per_s']:.1f} upd/s  "
                 f"eval CFE {cfe}  α {row.get('alpha', float('nan')):.4f}"))
 
-        result = train_serial(cfg, run_dir, resume=args.resume, on_progress=on_progress)
+        try:
+            result = train_serial(cfg, run_dir, resume=args.resume, on_progress=on_progress)
+        except BaseException:
+            if not progress.tasks[0].completed:
+                progress.live.transient = True   # refused at start-up: the error line, no bar
+            raise
     return report_training(cfg, result, run_dir, args.json)
 
 
@@ -151,7 +156,7 @@ def cmd_plot(args) -> int:
     from sagmcs.train.plots import plot_learning_curves
     references = None
     if args.references:
-        cfg, _ = load_checkpoint(args.run_dir)
+        cfg, _ = load_checkpoint(args.run_dir[0])
         references = dict(_reference_rows(cfg, cfg.eval.episodes, cfg.eval.seed))
     path = plot_learning_curves(args.run_dir, args.out, references)
     console().print(f"learning curves written to {path}")
@@ -171,7 +176,8 @@ def add_parsers(sub) -> None:
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("plot", help="learning curves of a run directory as PNG")
-    p.add_argument("--run-dir", required=True)
+    p.add_argument("--run-dir", required=True, action="append",
+                   help="run directory (repeatable: one curve per run)")
     p.add_argument("--out", required=True, help="PNG path")
     p.add_argument("--references", action="store_true",
                    help="draw random and greedy on the run's evaluation seeds")
@@ -239,7 +245,7 @@ def cmd_bench_replay(args) -> int:
 
 
 def add_bench_parsers(bench) -> None:
-    from sagmcs.cli.common import add_config_args, positive_int
+    from sagmcs.cli.common import add_config_args, positive_float, positive_int
     for name, func, helptext in (
             ("inference", cmd_bench_inference, "agent-forwards/s, fp32 and bf16"),
             ("learner", cmd_bench_learner, "updates/s and GFLOP/s against the matmul peak"),
@@ -249,6 +255,7 @@ def add_bench_parsers(bench) -> None:
         if name == "inference":
             p.add_argument("--num-envs", type=positive_int, default=64)
         if name == "learner":
-            p.add_argument("--seconds", type=float, default=3.0, help="timed seconds per precision")
+            p.add_argument("--seconds", type=positive_float, default=3.0,
+                           help="timed seconds per precision")
         p.add_argument("--json", action="store_true")
         p.set_defaults(func=func)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import typing
 from dataclasses import fields, replace
 from pathlib import Path
@@ -102,12 +103,15 @@ def _coerce(path: str, hint: Any, value: Any) -> Any:
             return value
         raise ConfigError(f"{path}: expected true or false, got {value!r}")
     if hint is int:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or float(value) != int(value):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or (
+                isinstance(value, float) and not value.is_integer()):   # also nan and ±inf
             raise ConfigError(f"{path}: expected an integer, got {value!r}")
         return int(value)
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{path}: expected a number, got {value!r}")
+        if not _finite(value):
+            raise ConfigError(f"{path}: expected a finite number, got {value!r}")
         return float(value)
     if hint is str:
         if not isinstance(value, str):
@@ -115,10 +119,18 @@ def _coerce(path: str, hint: Any, value: Any) -> Any:
         return value
     if origin is tuple:
         if not isinstance(value, (list, tuple)) or len(value) != 2 or not all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+                isinstance(v, (int, float)) and not isinstance(v, bool) and _finite(v)
+                for v in value):
             raise ConfigError(f"{path}: expected a pair [low, high] of numbers, got {value!r}")
         return (float(value[0]), float(value[1]))
     return value
+
+
+def _finite(value: int | float) -> bool:
+    try:
+        return math.isfinite(value)
+    except OverflowError:      # an int too large for a float
+        return False
 
 
 def config_hash(cfg: Config) -> str:

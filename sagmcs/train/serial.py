@@ -108,6 +108,7 @@ def train_serial(cfg: Config, run_dir: str | Path, resume: bool = False,
 
     stats: dict[str, float] = {}
     started = last_save = time.monotonic()
+    checkpointed = run.latest_checkpoint() is not None
     steps_at_start, updates_at_start = counters.env_steps, counters.updates
     next_eval = (counters.updates // cfg.eval.interval_updates + 1) * cfg.eval.interval_updates
     interrupted = False
@@ -145,9 +146,12 @@ def train_serial(cfg: Config, run_dir: str | Path, resume: bool = False,
             if counters.updates >= next_eval:
                 latest = evaluate()
                 next_eval = (counters.updates // cfg.eval.interval_updates + 1) * cfg.eval.interval_updates
-            if time.monotonic() - last_save > checkpoint_every_s:
+            # every checkpoint_every_s, and the first one right after the first updates, so
+            # that a run killed early can already be resumed
+            if time.monotonic() - last_save > checkpoint_every_s or (
+                    not checkpointed and counters.updates > 0):
                 save()
-                last_save = time.monotonic()
+                last_save, checkpointed = time.monotonic(), True
 
             elapsed = max(time.monotonic() - started, 1e-9)
             row = {"episode": counters.episodes, "env_steps": counters.env_steps,

@@ -1,6 +1,8 @@
 """``sagmcs train --serial``, ``evaluate`` and ``render`` as a user runs them."""
 
 import json
+import shutil
+from pathlib import Path
 
 import pytest
 from PIL import Image
@@ -60,6 +62,10 @@ def test_render_checkpoint(trained, tmp_path):
     (("evaluate", "--policy", "random", "--preset", "tiny", "--dropout", "0,2"), "--dropout"),
     (("train", "--preset", "tiny"), "--serial"),   # python -m sagmcs has no Ray layer
     (("train", "--serial", "--preset", "tiny", "--set", "learning.gamma=3"), "learning.gamma"),
+    (("train", "--serial", "--preset", "tiny", "--set", "env.num_uavs=.inf"), "env.num_uavs"),
+    (("train", "--serial", "--preset", "tiny", "--set", "env.num_uavs=.nan"), "env.num_uavs"),
+    (("bench", "learner", "--preset", "tiny", "--seconds", "nan"), "--seconds"),
+    (("bench", "learner", "--preset", "tiny", "--seconds", "0"), "--seconds"),
 ])
 def test_bad_input_exits_2(args, needle):
     proc = run(*args, rc=2)
@@ -83,3 +89,43 @@ def test_existing_run_dir_is_not_clobbered(trained):
     proc = run("train", "--serial", "--preset", "tiny", "--run-dir", str(run_dir), *QUICK, rc=2)
     assert "already holds a run" in proc.stderr
     assert (run_dir / "config.json").read_text() == before
+
+
+def one_line(proc) -> str:
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("sagmcs: error: "), proc.stderr[-2000:]
+    return lines[0]
+
+
+def test_resume_without_a_checkpoint_is_refused(trained, tmp_path):
+    """cp -a RUN r; rm r/checkpoints/latest.pt; train --resume: refused, the records untouched."""
+    run_dir = Path(shutil.copytree(trained[0], tmp_path / "r"))
+    (run_dir / "checkpoints" / "latest.pt").unlink()
+    before = (run_dir / "evaluations.jsonl").read_bytes()
+    proc = run("train", "--serial", "--preset", "tiny", "--episodes", "8", "--run-dir",
+               str(run_dir), "--resume", *QUICK, rc=2)
+    line = one_line(proc)
+    assert "no checkpoint" in line and "another --run-dir" in line and str(run_dir) in line
+    assert (run_dir / "evaluations.jsonl").read_bytes() == before
+
+
+def test_a_run_dir_under_a_regular_file_is_one_line(tmp_path):
+    blocker = tmp_path / "passwd"
+    blocker.write_text("root:x:0:0\n")
+    proc = run("train", "--serial", "--preset", "tiny", "--run-dir", str(blocker / "x"), *QUICK,
+               rc=2)
+    assert str(blocker / "x") in one_line(proc)
+    assert blocker.read_text() == "root:x:0:0\n"
+
+
+def test_an_os_error_while_training_is_one_line(monkeypatch, capsys):
+    """A full disk mid-run (here: on the first checkpoint) ends with one line and status 1."""
+    import sagmcs.train.serial
+    from sagmcs.cli import main
+
+    def disk_full(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(sagmcs.train.serial, "train_serial", disk_full)
+    assert main(["train", "--serial", "--preset", "tiny", "--json"]) == 1
+    assert capsys.readouterr().err == "sagmcs: error: [Errno 28] No space left on device\n"

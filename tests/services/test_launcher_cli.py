@@ -109,3 +109,52 @@ def test_a_bug_in_an_actor_task_stops_training_cleanly(tmp_path, fault, componen
         assert payload["counters"]["episodes"] == json.loads(rows[-1])["episode"]
     else:
         assert payload["counters"]["episodes"] == 8      # the checkpoint from before the fault
+
+
+@pytest.mark.parametrize("flags", [
+    ["--duration", "nan"], ["--duration", "inf"], ["--duration", "0"], ["--duration", "-5"],
+    ["--grpc-port", "-2"], ["--metrics-port", "70000"], ["--grpc-port", "65536"],
+])
+def test_bad_numbers_are_refused_before_the_run_dir_is_touched(tmp_path, flags):
+    """Parse-time errors (no Ray started): --grpc-port -2 used to bind 65534, --metrics-port
+    70000 to fail after config.json was written, so that the retry was refused."""
+    run = tmp_path / "run"
+    proc = _train(run, *flags, timeout=60)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert f"argument {flags[0]}" in proc.stderr and "Traceback" not in proc.stderr
+    assert not run.exists()
+
+
+def test_resume_without_a_checkpoint_is_refused_before_ray_starts(tmp_path):
+    """A resume with records but no latest.pt used to restart at zero and append to them."""
+    from sagmcs.config import load_config
+    from sagmcs.train.rundir import RunDir
+
+    run = RunDir(tmp_path / "run")
+    run.prepare(load_config("tiny", QUICK), resume=False)
+    run.append_evaluation({"updates": 64, "cfe": {"mean": 0.5, "std": 0.0}})
+    before = run.evaluations_file.read_bytes()
+    proc = _train(run.path, "--resume", timeout=60)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("sagmcs train: error: --resume:"), proc.stderr
+    assert "no checkpoint" in lines[0] and "another --run-dir" in lines[0]
+    assert "Started a local Ray instance" not in proc.stderr
+    assert run.evaluations_file.read_bytes() == before
+
+
+def test_a_port_in_use_is_one_line_and_the_retry_is_not_refused(tmp_path):
+    """A start-up failure after the run directory was prepared (here: the metrics port is taken)
+    leaves no config.json behind, so the same command can be run again."""
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        run = tmp_path / "run"
+        proc = _train(run, "--episodes", "8", "--num-actors", "1", "--num-shards", "1",
+                      "--metrics-port", str(port))
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    error = [line for line in proc.stderr.splitlines() if line.startswith("sagmcs train: error:")]
+    assert len(error) == 1 and f"cannot bind 127.0.0.1:{port}" in error[0], proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr
+    assert not (run / "config.json").exists()

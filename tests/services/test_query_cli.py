@@ -174,6 +174,20 @@ def test_bad_arguments_exit_2_with_one_line(server):
     one_line_error(query("history", "--target", server[0], "--limit", -1), 2, "limit")
 
 
+@pytest.mark.parametrize("argv, flag", [
+    (["history", "--limit", 99999999999], "--limit"),
+    (["history", "--limit", 2**31], "--limit"),
+    (["history", "--since-updates", 2**63], "--since-updates"),
+    (["history", "--since-updates", -1], "--since-updates"),
+    (["evaluate", "--episodes", 99999999999], "--episodes"),
+    (["evaluate", "--seed", 2**64], "--seed"),
+])
+def test_out_of_range_numbers_exit_2_before_any_call(argv, flag):
+    """Values that do not fit the request fields (int32 / int64) are refused by the parser; no
+    server is needed (nothing listens on port 1)."""
+    one_line_error(query(argv[0], "--target", "127.0.0.1:1", *argv[1:]), 2, flag)
+
+
 def test_unreachable_server_exits_1_within_the_deadline(free_port):
     target = f"127.0.0.1:{free_port()}"
     for command in ("status", "watch"):

@@ -58,3 +58,16 @@ def test_serve_refuses_a_directory_without_a_run(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "services.cli", "serve", "--run-dir",
                            str(tmp_path)], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "holds no run" in proc.stderr
+
+
+@pytest.mark.parametrize("flag, value", [
+    ("--refresh", "0"), ("--refresh", "-1"), ("--refresh", "nan"), ("--refresh", "inf"),
+    ("--grpc-port", "-2"), ("--metrics-port", "70000"), ("--grpc-port", "http"),
+])
+def test_serve_refuses_bad_numbers_at_parse_time(tmp_path, flag, value):
+    """--refresh 0 used to spin at full CPU; a bad port is refused before anything binds."""
+    proc = subprocess.run([sys.executable, "-m", "services.cli", "serve", "--run-dir",
+                           str(tmp_path), flag, value], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    assert f"argument {flag}" in proc.stderr and "Traceback" not in proc.stderr

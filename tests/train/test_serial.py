@@ -1,5 +1,6 @@
 """The serial trainer: run directory, checkpoints, resume, determinism, refusals."""
 
+import errno
 import json
 
 import pytest
@@ -108,3 +109,65 @@ def test_every_kind_and_ablation_trains(tmp_path, variant):
     assert result.counters.updates > 0 and result.final is not None
     history = [json.loads(x) for x in (tmp_path / "run" / "training.jsonl").read_text().splitlines()]
     assert all(row.get("loss") is None or row["loss"] == row["loss"] for row in history)  # no NaN
+
+
+def test_resume_without_a_checkpoint_is_refused(tmp_path):
+    """A run whose latest.pt is gone would restart at zero and append to the old records."""
+    train_serial(quick_cfg(episodes=4), tmp_path / "run")
+    (tmp_path / "run" / "checkpoints" / "latest.pt").unlink()
+    before = (tmp_path / "run" / "evaluations.jsonl").read_bytes()
+    with pytest.raises(RunDirError, match="no checkpoint"):
+        train_serial(quick_cfg(episodes=8), tmp_path / "run", resume=True)
+    assert (tmp_path / "run" / "evaluations.jsonl").read_bytes() == before
+
+
+def test_first_checkpoint_right_after_the_first_updates(tmp_path):
+    path = tmp_path / "run" / "checkpoints" / "latest.pt"
+    seen = []
+
+    def look(row):
+        if row["updates"] > 0 and not seen:
+            seen.append((row["updates"], path.is_file()))
+            raise KeyboardInterrupt      # "killed": only the early checkpoint would exist
+
+    train_serial(quick_cfg(episodes=8), tmp_path / "run", on_progress=look,
+                 checkpoint_every_s=1e9)
+    assert seen and seen[0][1], "no checkpoint before the first updates were reported"
+
+
+def test_a_failed_checkpoint_write_keeps_the_previous_one(tmp_path, monkeypatch):
+    """A full disk during a periodic checkpoint: the trainer stops with the OSError, latest.pt
+    is the previous one, whole, and no temp file is left."""
+    real = ckpt.atomic_write
+    written = []
+
+    def disk_full_after_the_first(path, write):
+        if path.name == "latest.pt" and written:
+            def partial(f):
+                f.write(b"half a checkpoint")
+                raise OSError(errno.ENOSPC, "No space left on device")
+            return real(path, partial)
+        if path.name == "latest.pt":
+            written.append(path)
+        return real(path, write)
+
+    monkeypatch.setattr(ckpt, "atomic_write", disk_full_after_the_first)
+    with pytest.raises(OSError, match="No space left"):
+        train_serial(quick_cfg(episodes=8), tmp_path / "run", checkpoint_every_s=0.0)
+    _, payload = ckpt.load_checkpoint(tmp_path / "run" / "checkpoints" / "latest.pt")
+    assert payload["counters"]["episodes"] > 0
+    assert not list((tmp_path / "run").rglob("*.tmp"))
+
+
+def test_resume_after_a_torn_record(tmp_path):
+    """A kill mid-write leaves evaluations.jsonl without its last newline; the resumed run
+    sets the torn line aside instead of gluing its first record to it."""
+    train_serial(quick_cfg(episodes=4), tmp_path / "run")
+    evaluations = tmp_path / "run" / "evaluations.jsonl"
+    lines = evaluations.read_text().splitlines()
+    evaluations.write_text("\n".join(lines[:-1] + [lines[-1][:40]]))
+    train_serial(quick_cfg(episodes=8), tmp_path / "run", resume=True)
+    rows = [json.loads(x) for x in evaluations.read_text().splitlines()]   # every line parses
+    assert rows[:len(lines) - 1] == [json.loads(x) for x in lines[:-1]] and len(rows) >= len(lines)
+    assert all(a["updates"] < b["updates"] for a, b in zip(rows, rows[1:]))
+    assert (tmp_path / "run" / "evaluations.jsonl.torn").read_text() == lines[-1][:40] + "\n"
