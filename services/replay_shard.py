@@ -71,6 +71,7 @@ class ReplayShard:
         import torch
         torch.set_num_threads(1)
         self.index = int(index)
+        self.cfg = cfg
         self.replay = CompactReplay(cfg.env, capacity_steps, hidden_size,
                                     seed=int(np.random.SeedSequence([seed, index, 7]).generate_state(1)[0]))
         self.limiter = RateLimiter(min(min_size, capacity_steps), samples_per_insert, error_buffer)
@@ -114,7 +115,8 @@ class ReplayShard:
             if not ok:
                 self.sample_timeouts += 1
                 return None
-            batch = self.replay.sample(int(batch_size))
+            ln = self.cfg.learning
+            batch = self.replay.sample(int(batch_size), n_step=ln.n_step, gamma=ln.gamma)
             self.limiter.sampled += int(batch_size)
             self.samples += 1
             cond.notify_all()

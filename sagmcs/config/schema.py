@@ -225,6 +225,9 @@ class LearningConfig:
     """Rewards are multiplied by this in the loss (targets keep a CPU-friendly magnitude)."""
     precision: str = "fp32"
     """Learner arithmetic: fp32 (the reference) or bf16 (CPU autocast for the networks)."""
+    n_step: int = 1
+    """Steps of reward summed before bootstrapping (n-step returns, as in Ape-X/R2D2; 1 = the
+    paper's one-step target). Uncorrected: the intermediate steps' entropy terms are left out."""
     explore_to_station_below: float = 0.0
     """Battery φ below which an exploratory (ε) action flies toward the nearest station at full
     thrust instead of being uniform (0 = off, as the paper). Uses the agent's own observation."""

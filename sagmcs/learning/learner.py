@@ -32,6 +32,13 @@ def _tensors(batch: dict[str, Any]):
             torch.from_numpy(batch["rewards"]).float(), torch.from_numpy(batch["done"]).bool())
 
 
+def _discount(batch: dict[str, Any], gamma: float):
+    """γ for 1-step batches, else the batch's per-sample γ^k (B, 1) of its n-step transitions."""
+    if "discount" not in batch:
+        return gamma
+    return torch.from_numpy(np.asarray(batch["discount"], np.float32))[:, None]
+
+
 def _inputs(batch: dict[str, Any], prefix: str = ""):
     obs = batch[f"{prefix}obs"]
     inp = obs_to_torch(obs, batch[f"{prefix}adjacency"])
@@ -82,10 +89,11 @@ class QLearner(Learner):
         q, next_q = q.float(), next_q.float()
         with torch.no_grad():
             alpha = self.alpha.detach()
+            gamma = _discount(batch, ln.gamma)
             if self.soft:
-                y = losses.soft_q_target(rewards, next_q, alpha, ln.gamma, done)
+                y = losses.soft_q_target(rewards, next_q, alpha, gamma, done)
             else:
-                y = losses.max_q_target(rewards, next_q, ln.gamma, done)
+                y = losses.max_q_target(rewards, next_q, gamma, done)
         loss = losses.q_loss(q, actions, y)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -151,7 +159,7 @@ class MaacLearner(Learner):
             next_actions = torch.distributions.Categorical(logits=next_logits).sample()
             next_q = self.target.critic(next_inp, next_actions).float()
         y = losses.maac_critic_target(rewards, next_q, next_logits, next_actions,
-                                      self.alpha_value, ln.gamma, done)
+                                      self.alpha_value, _discount(batch, ln.gamma), done)
         with _autocast(self.cfg):
             q_all = self.model.critic(inp, actions).float()
             logits = self.model.actor(inp).float()

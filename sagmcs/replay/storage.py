@@ -264,7 +264,8 @@ class CompactReplay:
             raise ValueError(f"episode.weights_version: expected an integer, got {ep.weights_version!r}")
 
     # ------------------------------------------------------------------ sampling
-    def sample(self, batch_size: int, rng: np.random.Generator | int | None = None) -> dict:
+    def sample(self, batch_size: int, rng: np.random.Generator | int | None = None,
+               n_step: int = 1, gamma: float = 1.0) -> dict:
         """A batch of ``batch_size`` transitions drawn uniformly (with replacement) from the live
         ones, with observations rendered now:
 
@@ -275,7 +276,11 @@ class CompactReplay:
         bootstrap), ``weights_version`` (B,) int64, and for bookkeeping ``episode_id`` (B,) (insertion
         counter of the episode) and ``t`` (B,) (step within the episode).
 
-        ``rng``: a numpy Generator or seed; default the replay's own generator."""
+        ``rng``: a numpy Generator or seed; default the replay's own generator.
+
+        ``n_step`` > 1 gives n-step transitions: ``rewards`` is Σ_{j<k} γ^j·r_{t+j} and
+        ``next_*`` the state at t + k, with k = min(n_step, steps left in the episode); the batch
+        then also holds ``discount`` (B,) float32 = γ^k for the bootstrap."""
         if isinstance(batch_size, bool) or int(batch_size) != batch_size or batch_size < 1:
             raise ValueError(f"batch_size: expected an integer >= 1, got {batch_size!r}")
         if self._used == 0:
@@ -286,18 +291,21 @@ class CompactReplay:
             rng = self._rng
         elif not isinstance(rng, np.random.Generator):
             rng = np.random.default_rng(rng)
+        if int(n_step) != n_step or n_step < 1:
+            raise ValueError(f"n_step: expected an integer >= 1, got {n_step!r}")
         k = rng.integers(0, self._used, int(batch_size))
-        return self._gather((self._head + k) % self.capacity)
+        return self._gather((self._head + k) % self.capacity, int(n_step), float(gamma))
 
-    def _gather(self, rows: np.ndarray) -> dict:
+    def _gather(self, rows: np.ndarray, n_step: int = 1, gamma: float = 1.0) -> dict:
         """The batch for explicit ring rows (see :meth:`sample`); rows must be live."""
         rows = np.asarray(rows, dtype=np.int64)
         R, S = self._rows, self._slots
         B, U = len(rows), self.cfg.num_uavs
         slot = R["slot"][rows].astype(np.int64)
         t = R["t"][rows].astype(np.int64)
-        last = t + 1 == S["length"][slot]
-        nxt = (rows + 1) % self.capacity
+        steps = np.minimum(n_step, S["length"][slot].astype(np.int64) - t)    # k per sample
+        last = t + steps == S["length"][slot]
+        nxt = (rows + steps) % self.capacity
         fin = slot[last]
 
         def pair(row_name, final_name):
@@ -327,9 +335,17 @@ class CompactReplay:
             "obs": obs, "next_obs": next_obs,
             "adjacency": unpack_adjacency(adj, U), "next_adjacency": unpack_adjacency(nadj, U),
             "actions": R["actions"][rows].astype(np.int64),
-            "rewards": R["rewards"][rows],
+            "rewards": self._n_step_rewards(rows, steps, gamma) if n_step > 1 else R["rewards"][rows],
             "hidden": hidden, "next_hidden": next_hidden,
             "done": np.zeros(B, dtype=bool),
             "weights_version": S["weights_version"][slot],
             "episode_id": S["episode_id"][slot], "t": t,
+            **({"discount": (gamma ** steps).astype(np.float32)} if n_step > 1 else {}),
         }
+
+    def _n_step_rewards(self, rows: np.ndarray, steps: np.ndarray, gamma: float) -> np.ndarray:
+        """(B, U) float32 Σ_{j<k} γ^j·r_{t+j}; rows t..t+k−1 of an episode are consecutive."""
+        j = np.arange(int(steps.max()))
+        idx = (rows[:, None] + j) % self.capacity                         # (B, n)
+        weight = np.where(j < steps[:, None], gamma ** j, 0.0)           # (B, n)
+        return (self._rows["rewards"][idx] * weight[..., None]).sum(1).astype(np.float32)

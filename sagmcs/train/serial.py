@@ -135,7 +135,8 @@ def train_serial(cfg: Config, run_dir: str | Path, resume: bool = False,
             # ---------------------------------------------------------- 4. learning
             if len(replay) >= max(cfg.replay.min_size, ln.batch_size):
                 for _ in range(ln.updates_per_episode * E):
-                    stats = learner.update(replay.sample(ln.batch_size, rng))
+                    stats = learner.update(replay.sample(ln.batch_size, rng, ln.n_step,
+                                                         ln.gamma))
                     counters.updates += 1
                 counters.weights_version = counters.updates
                 actor.load_weights(learner.policy_weights(), counters.weights_version,

@@ -334,3 +334,45 @@ def test_collector_bad_input():
     with pytest.raises(ValueError, match="must be None"):
         col0.start(info, np.zeros((2, U, 4), np.float32))
     assert isinstance(Episode, type)
+
+
+# --------------------------------------------------------------------------- n-step
+
+@pytest.mark.parametrize("n_step", [3, 50])
+def test_n_step_rewards_next_states_and_discounts(n_step):
+    """Every live row as an n-step transition: the discounted reward sum, the state (and hidden
+    state) k = min(n, steps left) later, γ^k; the ring wraps inside the stored episodes."""
+    cfg, episodes, rec = run_episodes("tiny", 2, 4, seed=3, hidden_dtype="float32")
+    replay = CompactReplay(cfg.env, 100, 4, hidden_dtype="float32")   # 2 × 40 steps, then wrap
+    _, first, first_rec = run_episodes("tiny", 1, 4, seed=9, steps=30, hidden_dtype="float32")
+    replay.add(first[0])
+    for ep in episodes:
+        replay.add(ep)
+    gamma = 0.9
+    batch = replay._gather((replay._head + np.arange(len(replay))) % replay.capacity, n_step, gamma)
+    T = cfg.env.episode_length
+    assert len(replay) == 2 * T and replay.num_episodes == 2
+    for i in range(len(batch["t"])):
+        e, t = int(batch["episode_id"][i]) - 1, int(batch["t"][i])
+        k = min(n_step, T - t)
+        want = sum(gamma ** j * rec["rewards"][t + j][e] for j in range(k))
+        assert np.allclose(batch["rewards"][i], want, rtol=1e-5, atol=1e-5)
+        assert batch["discount"][i] == pytest.approx(gamma ** k)
+        for key in OBS_KEYS:
+            assert np.array_equal(batch["next_obs"][key][i], rec["obs"][t + k][key][e])
+        assert np.array_equal(batch["next_adjacency"][i], rec["adj"][t + k][e])
+        assert np.array_equal(batch["next_hidden"][i], rec["hidden"][t + k][e])
+        assert np.array_equal(batch["actions"][i], rec["actions"][t][e])
+
+
+def test_one_step_sampling_has_no_discount_and_n_step_is_checked():
+    cfg, episodes, _ = run_episodes("tiny", 1, 0, seed=4)
+    replay = CompactReplay(cfg.env, 100, 0)
+    replay.add(episodes[0])
+    assert "discount" not in replay.sample(8, 0)
+    one = replay.sample(8, 5)
+    same = replay.sample(8, 5, n_step=1, gamma=0.5)
+    assert np.array_equal(one["rewards"], same["rewards"])
+    for bad in (0, 1.5, -2):
+        with pytest.raises(ValueError, match="n_step"):
+            replay.sample(8, 0, n_step=bad)
