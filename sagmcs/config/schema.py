@@ -187,6 +187,9 @@ class ModelConfig:
     """Soft-Q with a learned temperature; False = DQN loss and ε-greedy (-Soft)."""
     shared_satellite: bool = False
     """Encode the satellite map once per env instead of once per agent (DESIGN §2.2)."""
+    battery_gated_self: bool = False
+    """Also feed (1 − φ)·self to the self encoder, so that values depending on battery need ×
+    station direction are linear in its input (off = the paper's encoder)."""
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,8 @@ _INPUT_DTYPES = {"local": torch.float32, "satellite": torch.float32,
 def build_model(model_cfg: ModelConfig, env_cfg: EnvConfig) -> nn.Module:
     """The network for ``model_cfg.kind``, sized for ``env_cfg``."""
     widths = dict(hidden=model_cfg.hidden, heads=model_cfg.heads, head_dim=model_cfg.head_dim,
-                  shared_satellite=model_cfg.shared_satellite)
+                  shared_satellite=model_cfg.shared_satellite,
+                  battery_gated_self=model_cfg.battery_gated_self)
     kind = model_cfg.kind
     if kind == "ms_sdrgn":
         return GraphQNetwork(env_cfg, gat_layers=model_cfg.gat_layers,

@@ -120,14 +120,15 @@ class ObservationEncoder(nn.Module):
     """
 
     def __init__(self, env_cfg: EnvConfig, hidden: int, local_cnn: bool, global_cnn: bool,
-                 shared_satellite: bool = False, fuse: bool = False):
+                 shared_satellite: bool = False, fuse: bool = False, battery_gated_self: bool = False):
         super().__init__()
+        self.battery_gated_self = battery_gated_self
         S, half, quarter = env_cfg.window, max(hidden // 2, 1), max(hidden // 4, 1)
         self.local_net = GridEncoder((3, S, S), LOCAL_CONVS if local_cnn else (), (hidden, half))
         self.global_net = SatelliteEncoder(
             env_cfg.satellite_size, GLOBAL_CONVS if global_cnn else (),
             (half,) if global_cnn else (hidden, half), shared=shared_satellite, cell_dim=quarter)
-        self.self_net = mlp(env_cfg.self_dim, (quarter,))
+        self.self_net = mlp(env_cfg.self_dim * (2 if battery_gated_self else 1), (quarter,))
         self.out_dim = self.local_net.out_dim + self.global_net.out_dim + quarter
         self.fuse = mlp(self.out_dim, (hidden,)) if fuse else nn.Identity()
         if fuse:
@@ -137,7 +138,10 @@ class ObservationEncoder(nn.Module):
         B, U = inp["self"].shape[:2]
         e_local = self.local_net(compress_data(inp["local"], 2).flatten(0, 1)).view(B, U, -1)
         e_global = self.global_net(compress_data(inp["satellite"], 1), inp["satellite_cell"])
-        e_self = self.self_net(inp["self"])
+        own = inp["self"]
+        if self.battery_gated_self:       # (1 − φ)·self: battery × direction terms become linear
+            own = torch.cat([own, (1.0 - own[..., 4:5]) * own], dim=-1)
+        e_self = self.self_net(own)
         return self.fuse(torch.cat([e_local, e_global.to(e_local.dtype), e_self.to(e_local.dtype)],
                                    dim=-1))
 

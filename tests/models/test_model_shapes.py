@@ -188,3 +188,29 @@ def test_agent_views_match_the_environment_global_view():
     inp = obs_to_torch(obs, np.ones((3, 4, 4), bool))
     views = agent_views(inp["satellite"], inp["satellite_cell"])
     assert torch.equal(views, torch.from_numpy(global_view(obs)))
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_battery_gated_self_feeds_need_times_self(kind):
+    """The gated encoder's self input is [self, (1 − φ)·self]: its first layer has twice the
+    inputs, and a model whose gated weights alone are non-zero sees φ·direction products."""
+    plain, gated = model_for(kind), model_for(kind, battery_gated_self=True)
+    check_outputs(gated, random_input(TINY.env, batch=2), 2, TINY.env.num_uavs)
+    enc = gated.encoder if kind != "maac" else gated.actor_encoder
+    plain_enc = plain.encoder if kind != "maac" else plain.actor_encoder
+    D = TINY.env.self_dim
+    assert enc.self_net[0].in_features == 2 * D and plain_enc.self_net[0].in_features == D
+    with torch.no_grad():
+        enc.self_net[0].weight[:, :D] = 0.0          # only the gated half remains
+        own = torch.rand(1, 1, D)
+        full, empty = own.clone(), own.clone()
+        full[..., 4], empty[..., 4] = 1.0, 0.0
+        as_input = lambda x: torch.cat([x, (1 - x[..., 4:5]) * x], -1)  # noqa: E731
+        bias = enc.self_net[0].bias.expand(1, 1, -1)
+        assert torch.equal(enc.self_net[0](as_input(full)), bias)        # full battery: no need
+        assert not torch.allclose(enc.self_net[0](as_input(empty)), bias)
+        inp = random_input(TINY.env, batch=1)
+        inp["self"][..., 4] = 1.0
+        before = enc(inp)
+        inp["self"][..., 5:] += 0.5                   # station offsets move: invisible at φ = 1
+        assert torch.allclose(enc(inp), before)
