@@ -14,13 +14,20 @@ def _preset_overrides() -> dict[str, dict[str, dict[str, Any]]]:
     return {
         "paper": {},
         "small": {
+            # The world is the paper's task at scale 0.5 (every UAV must recharge about twice an
+            # episode). The learning values are measured choices (docs/results.md, "small: the
+            # charging problem"): γ 0.99, learner-only potential shaping toward stations, ε-actions
+            # that fly to a station below 30 % battery, 10 updates per episode, target copy every
+            # 50 updates, the shared satellite encoder and bf16 (3× the updates per hour).
             "env": dict(num_uavs=6, num_pois=48, scale=0.5, num_disc_obstacles=8,
                         num_rect_obstacles=12, satellite_size=20, battery_capacity=40.0),
-            "model": dict(hidden=128, head_dim=32),
-            "learning": dict(batch_size=64, episodes=3000, lr=3e-4, alpha_lr=3e-4, gamma=0.95,
-                             reward_scale=0.1),
+            "reward": dict(battery_potential=20.0, station_potential=200.0, shaping_discount=0.99),
+            "model": dict(hidden=128, head_dim=32, shared_satellite=True),
+            "learning": dict(batch_size=64, episodes=3000, lr=3e-4, alpha_lr=3e-4, gamma=0.99,
+                             reward_scale=0.1, updates_per_episode=10, target_update_interval=50,
+                             precision="bf16", explore_to_station_below=0.3),
             "replay": dict(capacity=20_000, min_size=500),
-            "eval": dict(episodes=8, interval_updates=200),
+            "eval": dict(episodes=8, interval_updates=500),
         },
         "tiny": {
             # A zoomed-out world for tests: radii at scale 1 are enlarged so that at s = 0.3 a UAV
