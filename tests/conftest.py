@@ -1,4 +1,5 @@
-"""Shared helpers for the environment tests: configs, hand-built worlds and forced env states.
+"""Shared helpers for the environment tests: configs, hand-built worlds and forced env states;
+and, for every test, ``require_tool`` (an external executable: skip without it, fail under CI).
 
 The helpers are exposed as session-scoped fixtures that return plain functions, so hypothesis
 tests can use them without the function-scoped-fixture health check.
@@ -7,6 +8,7 @@ tests can use them without the function-scoped-fixture health check.
 from __future__ import annotations
 
 import os
+import shutil
 
 # One compute thread per process (and per CLI subprocess): test timings and results must not
 # depend on OpenMP spinning against whatever else runs on a 2-core machine.
@@ -24,6 +26,25 @@ from sagmcs.env.batched import SagMcsEnv
 from sagmcs.env.metrics import MetricTracker
 from sagmcs.env.observe import State, satellite_cells
 from sagmcs.env.world import World, _local_rasters, _satellite_rasters
+
+
+def require_tool(name: str, hint: str) -> str:
+    """The path of the executable ``name``. Without it the calling test is skipped, except under
+    CI (``CI=true``, which .ci/run sets): there a missing tool fails the test, so that the check
+    it exists for cannot pass unseen."""
+    path = shutil.which(name)
+    if path is not None:
+        return path
+    message = f"{name} is not installed ({hint})"
+    if os.environ.get("CI") == "true":
+        pytest.fail(f"{message}; under CI (CI=true) it is required", pytrace=False)
+    pytest.skip(message)
+
+
+@pytest.fixture(name="require_tool", scope="session")
+def require_tool_fixture():
+    """:func:`require_tool`, for tests anywhere under tests/."""
+    return require_tool
 
 
 def config(preset: str = "tiny", **overrides):

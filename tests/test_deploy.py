@@ -8,7 +8,6 @@ import copy
 import json
 import re
 import shlex
-import shutil
 import subprocess
 import tomllib
 from pathlib import Path
@@ -285,15 +284,14 @@ def test_prometheus_scrapes_the_metrics_port():
     assert "prometheus --config.file deploy/prometheus/prometheus.yml" in readme
 
 
-def _promtool() -> str:
-    path = shutil.which("promtool")
-    if path is None:
-        pytest.skip("promtool is not installed (Debian: apt-get install prometheus)")
-    return path
+@pytest.fixture
+def promtool(require_tool) -> str:
+    """The promtool executable; skip without it, fail under CI (tests/conftest.py)."""
+    return require_tool("promtool", "Debian: apt-get install prometheus")
 
 
-def test_promtool_check_config():
-    out = subprocess.run([_promtool(), "check", "config", str(DEPLOY / "prometheus" / "prometheus.yml")],
+def test_promtool_check_config(promtool):
+    out = subprocess.run([promtool, "check", "config", str(DEPLOY / "prometheus" / "prometheus.yml")],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stdout + out.stderr
 
@@ -412,10 +410,9 @@ def test_dashboard_metric_names_exist_in_the_exporter():
         assert word in titles, f"no panel titled {word}"
 
 
-def test_dashboard_promql_parses(tmp_path):
+def test_dashboard_promql_parses(tmp_path, promtool):
     """Each panel expression, as a recording rule, through `promtool check rules` (PromQL's own
     parser), with the dashboard variables replaced by match-all regexes."""
-    promtool = _promtool()
     rules = []
     for i, expr in enumerate(_expressions(_dashboard())):
         expr = re.sub(r"\$\{?(job|instance)\}?", ".*", expr)

@@ -72,3 +72,14 @@ def test_export_refuses_a_bad_card(run_dir, tmp_path):
     proc = run("export", "--checkpoint", str(run_dir), "--out", str(tmp_path / "p.pt"), "--card",
                str(tmp_path / "card.json"), rc=2)
     assert "JSON object" in proc.stderr and not (tmp_path / "p.pt").exists()
+
+
+def test_shipped_small_policy_loads_weights_only_and_evaluates():
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[2] / "pretrained" / "small-ms-sdrgn.pt"
+    payload = torch.load(path, weights_only=True)
+    assert payload["format"] == "sagmcs-policy-v1" and payload["config"]["preset"] == "small"
+    assert path.stat().st_size < 8 * 1024 * 1024 and "does NOT beat" in payload["card"]["status"]
+    out = json.loads(run("evaluate", "--checkpoint", str(path), "--episodes", "2", "--seed", "1",
+                         "--json").stdout)
+    assert out["preset"] == "small" and out["rows"][0]["metrics"]["cfe"]["mean"] > 0.02

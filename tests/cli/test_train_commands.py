@@ -7,7 +7,9 @@ from pathlib import Path
 import pytest
 from PIL import Image
 
-from sagmcs.env.metrics import DIAGNOSTIC_NAMES
+from sagmcs.env.metrics import DIAGNOSTIC_NAMES, summarize
+from sagmcs.train.checkpoint import load_checkpoint
+from sagmcs.train.serial import evaluate_network
 
 from cli_helpers import QUICK, run  # tests/cli is on sys.path (pytest rootdir-less import)
 
@@ -28,9 +30,22 @@ def test_train_prints_final_table(trained):
 
 def test_train_resume_json(trained):
     run_dir, _ = trained
+    _, before = load_checkpoint(run_dir)
     out = json.loads(run("train", "--serial", "--preset", "tiny", "--episodes", "6", "--run-dir",
                          str(run_dir), "--resume", "--json", *QUICK).stdout)
-    assert out["counters"]["episodes"] == 6 and out["final"]["cfe"]["mean"] >= 0
+    assert out["counters"]["episodes"] == 6 and out["counters"]["updates"] > before["counters"]["updates"]
+    evaluations = [json.loads(x) for x in (run_dir / "evaluations.jsonl").read_text().splitlines()]
+    assert evaluations[-1]["updates"] == out["counters"]["updates"]
+    assert out["final"] == {k: evaluations[-1][k] for k in out["final"]}
+    assert set(out["final"]) >= {"cfe", "coverage", "fairness", "energy", "reward"}
+    # the resumed learner continued the checkpointed one: its own update count and Adam's step
+    # count cover both legs, not only the updates made after the resume
+    _, after = load_checkpoint(run_dir)
+    learner = after["learner"]
+    assert learner["updates"] == after["counters"]["updates"] == out["counters"]["updates"]
+    steps = {float(s["step"]) for s in learner["optimizer"]["state"].values()}
+    assert steps == {float(out["counters"]["updates"])}
+    assert {float(s["step"]) for s in learner["alpha_optimizer"]["state"].values()} == steps
 
 
 def test_evaluate_rows_per_dropout(trained):
@@ -41,6 +56,15 @@ def test_evaluate_rows_per_dropout(trained):
     assert set(out["rows"][0]["metrics"]) == {"reward", "cfe", "coverage", "fairness", "energy",
                                               *DIAGNOSTIC_NAMES}
     assert 0 <= out["rows"][0]["metrics"]["drained_share"]["mean"] <= 1
+    # each row is the checkpoint's network evaluated at that dropout (the default seed 12345) …
+    cfg, payload = load_checkpoint(run_dir)
+    learner = payload["learner"]
+    for row in out["rows"]:
+        direct = summarize(evaluate_network(cfg, learner["model"], float(learner["alpha"]), 2,
+                                            seed=12345, dropout=row["comm_dropout"]))
+        assert row["metrics"] == direct, row["comm_dropout"]
+    # … and the dropout was applied: without any link the swarm behaves differently
+    assert out["rows"][0]["metrics"] != out["rows"][2]["metrics"]
 
 
 def test_evaluate_reference_policy_table():

@@ -18,7 +18,8 @@ import pytest
 
 from sagmcs.env import SagMcsEnv, make_env, physics
 from sagmcs.env.observe import global_view, observe, satellite_cells
-from sagmcs.env.reward import coverage, nearest_station, reward
+from sagmcs.env.reward import (coverage, nearest_station, reward, shaping_enabled,
+                               shaping_potential)
 
 
 def _env(helpers, preset="tiny", num_envs=2, seed=0, **overrides):
@@ -183,12 +184,32 @@ def test_bad_actions_raise_and_leave_state_unchanged(helpers, bad):
     np.testing.assert_array_equal(o1["local"], o2["local"])
 
 
-def test_good_action_dtypes_accepted(helpers):
-    env = _env(helpers, seed=0)
-    env.reset()
-    for dtype in (np.int8, np.uint8, np.int32, np.uint64):
-        env.step(np.full((2, 4), 16, dtype=dtype))
-    env.step([[0, 1, 2, 3], [4, 5, 6, 7]])
+@pytest.mark.parametrize("dtype", [np.int8, np.uint8, np.int16, np.int32, np.uint32, np.uint64,
+                                   "list"])
+def test_good_action_dtypes_accepted(helpers, dtype):
+    """Any integer dtype (or a nested list) steps exactly as the same int64 actions do: same
+    observations, rewards, flags, adjacency and state."""
+    env, twin = _env(helpers, seed=0), _env(helpers, seed=0)
+    env.reset(seed=3), twin.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        acts = _actions(env, rng)
+        acts[0, :2] = (0, physics.NUM_ACTIONS - 1)         # both ends of the action range
+        given = acts.tolist() if dtype == "list" else acts.astype(dtype)
+        assert np.array_equal(np.asarray(given), acts)     # the conversion lost nothing
+        o1, r1, term1, trunc1, i1 = env.step(given)
+        o2, r2, term2, trunc2, i2 = twin.step(acts.astype(np.int64))
+        for k in o2:
+            np.testing.assert_array_equal(o1[k], o2[k], err_msg=k)
+        np.testing.assert_array_equal(r1, r2)
+        np.testing.assert_array_equal(term1, term2)
+        np.testing.assert_array_equal(trunc1, trunc2)
+        np.testing.assert_array_equal(i1["adjacency"], i2["adjacency"])
+        for x, y in zip(_snapshot(env), _snapshot(twin)):
+            np.testing.assert_array_equal(x, y)
+    start = _env(helpers, seed=0)
+    start.reset(seed=3)
+    assert env.state.t == 3 and not np.array_equal(env.state.uav_xy, start.state.uav_xy)  # moved
 
 
 def test_step_after_truncation_raises_until_reset(helpers):
@@ -329,8 +350,15 @@ def test_step_recomputed_from_pure_functions(helpers, preset):
     np.testing.assert_allclose(info["battery"], np.where(charging, 1.0, eps))
     np.testing.assert_array_equal(info["adjacency"], links)
     np.testing.assert_array_equal(info["covered"], cov.any(1))
-    np.testing.assert_allclose(r, terms.total)
-    np.testing.assert_allclose(env.last_terms.total, r)
+    learning = terms.total
+    if shaping_enabled(rcfg):   # potential-based shaping of the learner's reward (small preset)
+        phi = shaping_potential(rcfg, s.battery, nearest_station(s.uav_xy, world.station_xy),
+                                cfg.map_size)
+        phi_next = shaping_potential(rcfg, np.where(charging, 1.0, eps), dist, cfg.map_size)
+        learning = terms.total + rcfg.shaping_discount * phi_next - phi
+        assert not np.allclose(learning, terms.total)
+    np.testing.assert_allclose(r, learning)
+    np.testing.assert_allclose(env.last_terms.total, terms.total)
     again = observe(cfg, world, env.state)
     for k in again:
         np.testing.assert_array_equal(obs[k], again[k])

@@ -1,12 +1,18 @@
-"""The learner's use of n-step batches and its Q/TD statistics."""
+"""The learner's use of n-step batches and its Q/TD statistics; which target and temperature
+each kind of learner uses (soft-Q for ms-SDRGN, max-Q for DQN, DGN and the -Soft ablation)."""
+
+import copy
+import math
 
 import numpy as np
+import pytest
 import torch
 
 from sagmcs.config import load_config
 from sagmcs.env.batched import SagMcsEnv
 from sagmcs.learning import losses
-from sagmcs.learning.learner import _discount, _q_stats, make_learner
+from sagmcs.learning.learner import _discount, _q_stats, _tensors, make_learner
+from sagmcs.models import ABLATIONS
 from sagmcs.replay import CompactReplay, EpisodeCollector
 
 
@@ -49,3 +55,98 @@ def test_update_reports_finite_statistics_for_n_step_batches():
     stats = learner.update(batch)
     for key in ("loss", "q_mean", "q_std", "q_max_mean", "target_mean", "td_abs_mean", "td_abs_max"):
         assert np.isfinite(stats[key]), key
+
+
+# ------------------------------------------------------------------ soft-Q versus max-Q learners
+
+#: name → (--set overrides, whether the learner is a soft-Q one)
+VARIANTS = {"ms_sdrgn": ([], True), "dqn": (["model.kind=dqn"], False),
+            "dgn": (["model.kind=dgn"], False),
+            **{name: ([f"model.{k}={str(v).lower()}" for k, v in over.items()], "soft" not in over)
+               for name, over in ABLATIONS.items()}}
+MAX_Q = [name for name, (_, soft) in VARIANTS.items() if not soft]
+
+
+def _replay(cfg, hidden_size, seed=1):
+    """A replay holding one random-action episode batch of ``cfg``'s env."""
+    env = SagMcsEnv(cfg.env, cfg.reward, num_envs=2, seed=0)
+    obs, info = env.reset(seed=seed)
+    col = EpisodeCollector(env, hidden_size)
+    hidden = np.zeros((2, cfg.env.num_uavs, hidden_size), np.float32) if hidden_size else None
+    col.start(info, hidden)
+    rng = np.random.default_rng(seed)
+    for _ in range(cfg.env.episode_length):
+        a = rng.integers(0, 17, (2, cfg.env.num_uavs))
+        obs, r, _, _, info = env.step(a)
+        col.add(a, r, info, hidden)
+    replay = CompactReplay(cfg.env, 200, hidden_size)
+    for ep in col.finish(0):
+        replay.add(ep)
+    return replay
+
+
+def _learner_and_replay(name, *extra):
+    cfg = load_config("tiny", VARIANTS[name][0] + ["learning.batch_size=8", *extra])
+    learner = make_learner(cfg)
+    return cfg, learner, _replay(cfg, getattr(learner.model, "hidden_size", 0))
+
+
+def test_max_q_variants_are_the_expected_ones():
+    assert sorted(MAX_Q) == ["-Soft", "dgn", "dqn"]
+
+
+@pytest.mark.parametrize("name", list(VARIANTS))
+def test_the_learner_uses_the_target_of_its_kind(name):
+    """The update's target is r·scale + γ·max_a Q'(o′, a) for DQN, DGN and -Soft, and
+    r·scale + γ·α·logsumexp(Q'(o′)/α) for ms-SDRGN and its other ablations; the loss is the
+    squared TD error of the taken actions against that target."""
+    cfg, learner, replay = _learner_and_replay(name)
+    soft = VARIANTS[name][1]
+    assert learner.soft is soft
+    batch = replay.sample(8, np.random.default_rng(0))
+    inp, hidden, next_inp, next_hidden, actions, rewards, done = _tensors(batch)
+    rewards = rewards * cfg.learning.reward_scale
+    with torch.no_grad():
+        q, _ = copy.deepcopy(learner.model)(inp, hidden)
+        next_q, _ = copy.deepcopy(learner.target)(next_inp, next_hidden)
+    alpha, gamma = learner.temperature, cfg.learning.gamma
+    y_max = losses.max_q_target(rewards, next_q, gamma, done)
+    y_soft = losses.soft_q_target(rewards, next_q, alpha, gamma, done)
+    assert float((y_soft - y_max).mean()) > 1e-2          # the two targets are told apart
+    y = y_soft if soft else y_max
+    stats = learner.update(batch)
+    assert stats["target_mean"] == pytest.approx(float(y.mean()), rel=1e-5, abs=1e-6)
+    assert stats["target_mean"] != pytest.approx(float((y_max if soft else y_soft).mean()),
+                                                 rel=1e-3, abs=1e-3)
+    assert stats["loss"] == pytest.approx(float(losses.q_loss(q, actions, y)), rel=1e-5, abs=1e-7)
+
+
+@pytest.mark.parametrize("name", list(VARIANTS) + ["maac"])
+def test_alpha_is_fixed_without_soft_q_and_learned_with_it(name):
+    """Over several updates α does not move by a bit for max-Q learners (and MAAC, whose entropy
+    weight is fixed), and moves for soft-Q ones; every reported statistic is finite."""
+    if name == "maac":
+        cfg = load_config("tiny", ["model.kind=maac", "learning.batch_size=8"])
+        learner, soft = make_learner(cfg), False
+        replay = _replay(cfg, 0)
+    else:
+        cfg, learner, replay = _learner_and_replay(name)
+        soft = VARIANTS[name][1]
+    alpha0 = learner.temperature               # alpha_init (as float32 for the Q learners)
+    assert alpha0 == pytest.approx(cfg.learning.alpha_init)
+    rng = np.random.default_rng(0)
+    alphas = []
+    for _ in range(5):
+        stats = learner.update(replay.sample(8, rng))
+        for key, value in stats.items():
+            assert math.isfinite(value), (key, value)
+        alphas.append(stats["alpha"])
+        assert stats["alpha"] == learner.temperature
+    if soft:
+        assert all(a != alpha0 for a in alphas) and len(set(alphas)) == len(alphas), alphas
+        assert learner.alpha_optimizer.state_dict()["state"]
+    else:
+        assert alphas == [alpha0] * 5 and learner.temperature == alpha0
+        if name != "maac":
+            assert torch.equal(learner.alpha.detach(), torch.tensor(float(alpha0)))
+            assert not learner.alpha_optimizer.state_dict()["state"]   # never stepped

@@ -208,12 +208,14 @@ def test_watch_ends_when_the_server_stops():
         stream = pb_grpc.EvaluatorStub(channel).WatchEvaluations(
             pb.WatchEvaluationsRequest(include_latest=True), timeout=DEADLINE)
         assert next(stream).updates == 1
-        started = time.monotonic()
-        server.stop(None).wait(5)
+        assert server.stop(None).wait(DEADLINE)          # the server stopped …
         with pytest.raises(grpc.RpcError) as info:
             next(stream)
-        assert info.value.code() != grpc.StatusCode.DEADLINE_EXCEEDED
-        assert time.monotonic() - started < 5
+        # … and the open stream ended because of it (UNAVAILABLE "Cancelling all calls", or
+        # CANCELLED), not with the call's own DEADLINE_EXCEEDED, which is how a stream that the
+        # stop left open would end
+        assert info.value.code() in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.CANCELLED), \
+            info.value.code()
 
 
 def test_latest_before_any_evaluation_and_evaluate_before_weights():

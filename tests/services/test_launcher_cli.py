@@ -22,6 +22,11 @@ from sagmcs.train import checkpoint as ckpt
 QUICK = ["env.episode_length=10", "replay.min_size=20", "learning.batch_size=8",
          "eval.episodes=2", "eval.interval_updates=40", "learning.updates_per_episode=2"]
 RAY = Path(sys.executable).with_name("ray")
+#: Ray's warning when an actor with max_restarts > 0 gets object-store (e.g. actor handle)
+#: constructor arguments: "Actor '…' has constructor arguments in the object store and
+#: max_restarts > 0. If the arguments in the object store go out of scope or are lost, the actor
+#: restart will fail. See https://github.com/ray-project/ray/issues/53727 …"
+RESTART_ARGS_WARNING = "has constructor arguments in the object store and max_restarts > 0"
 
 
 def _train(run: Path, *flags: str, env: dict | None = None, timeout: float = 240):
@@ -68,7 +73,9 @@ def test_joins_a_cluster_started_by_ray_start(tmp_path):
         assert proc.returncode == 0, proc.stderr[-2000:]
         assert f"127.0.0.1:{port}" in proc.stderr          # it joined that cluster
         assert "Started a local Ray instance" not in proc.stderr
-        assert "53727" not in proc.stderr       # no actor handles among restartable constructors' args
+        # no actor handles among restartable actors' constructor arguments: Ray warns of them
+        # (ray-project/ray#53727) because such an actor cannot be restarted once they are gone
+        assert RESTART_ARGS_WARNING not in proc.stderr, proc.stderr[-2000:]
         out = json.loads(proc.stdout)
         assert out["counters"]["episodes"] >= 8 and out["counters"]["updates"] > 0
         assert (run / "checkpoints" / "latest.pt").is_file()

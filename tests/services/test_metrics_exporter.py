@@ -3,9 +3,10 @@
 
 from __future__ import annotations
 
-import shutil
+import socket
 import subprocess
 import urllib.request
+from pathlib import Path
 
 import pytest
 from prometheus_client import REGISTRY
@@ -54,6 +55,25 @@ def families(text: str) -> dict:
 
 def samples(fam) -> dict:
     return {(s.name, tuple(sorted(s.labels.items()))): s.value for s in fam.samples}
+
+
+def listening_addresses(port: int) -> set[str]:
+    """The local addresses of the TCP sockets listening on ``port``, as the kernel reports them
+    (/proc/net/tcp and tcp6): {"127.0.0.1"} for a loopback-only server, {"0.0.0.0"} for all."""
+    found = set()
+    for name, family in (("tcp", socket.AF_INET), ("tcp6", socket.AF_INET6)):
+        table = Path("/proc/net") / name
+        if not table.exists():
+            continue
+        for line in table.read_text().splitlines()[1:]:
+            local, state = line.split()[1], line.split()[3]
+            address, _, hex_port = local.partition(":")
+            if state != "0A" or int(hex_port, 16) != port:      # 0A: LISTEN
+                continue
+            raw = bytes.fromhex(address)       # 32-bit words in host (little-endian) order
+            raw = b"".join(raw[i:i + 4][::-1] for i in range(0, len(raw), 4))
+            found.add(socket.inet_ntop(family, raw))
+    return found
 
 
 @pytest.fixture
@@ -159,6 +179,7 @@ def test_own_registry_and_loopback(exporter):
     assert not [m for m in REGISTRY.collect() if m.name.startswith("sagmcs_")]
     port = exporter.start_http()
     assert "sagmcs_eval_cfe 0.0" in scrape(port)
+    assert listening_addresses(port) == {"127.0.0.1"}    # loopback only, by default
     with pytest.raises(RuntimeError, match="already running"):
         exporter.start_http()
     exporter.stop_http()
@@ -166,9 +187,8 @@ def test_own_registry_and_loopback(exporter):
         scrape(port)
 
 
-@pytest.mark.skipif(shutil.which("promtool") is None,
-                    reason="promtool is not installed (apt-get install prometheus provides it)")
-def test_promtool_check_metrics(exporter):
+def test_promtool_check_metrics(exporter, require_tool):
+    promtool = require_tool("promtool", "apt-get install prometheus provides it")
     exporter.update_from_training({"env_steps": 10, "episodes": 1, "updates": 2, "loss": 0.1,
                                    "alpha": 0.2, "entropy": 1.5, "weights_version": 2,
                                    "replay_size": {"0": 5, "1": 6}, "policy_lag": [0, 2],
@@ -178,7 +198,7 @@ def test_promtool_check_metrics(exporter):
                                      for m in ("reward", "cfe", "coverage", "fairness", "energy",
                                                *DIAGNOSTIC_NAMES)})
     text = scrape(exporter.start_http())
-    proc = subprocess.run(["promtool", "check", "metrics"], input=text, capture_output=True,
+    proc = subprocess.run([promtool, "check", "metrics"], input=text, capture_output=True,
                           text=True, timeout=30)
     assert proc.returncode == 0 and not proc.stdout.strip() and not proc.stderr.strip(), \
         proc.stdout + proc.stderr

@@ -1,7 +1,6 @@
 """A real Prometheus server scrapes the exporter and answers a query through its HTTP API."""
 
 import json
-import shutil
 import socket
 import subprocess
 import time
@@ -12,8 +11,12 @@ import pytest
 
 from services.metrics import MetricsExporter
 
-pytestmark = pytest.mark.skipif(shutil.which("prometheus") is None,
-                                reason="prometheus is not installed (.ci/run installs Debian's)")
+
+
+@pytest.fixture
+def prometheus(require_tool) -> str:
+    """The prometheus executable; skip without it, fail under CI (tests/conftest.py)."""
+    return require_tool("prometheus", ".ci/run installs Debian's prometheus package")
 
 
 def free_port() -> int:
@@ -22,7 +25,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_prometheus_scrapes_the_exporter(tmp_path):
+def test_prometheus_scrapes_the_exporter(tmp_path, prometheus):
     exporter = MetricsExporter()
     metrics_port = exporter.start_http("127.0.0.1", 0)
     exporter.update_from_evaluation({"cfe": {"mean": 0.4242, "std": 0.1},
@@ -34,7 +37,7 @@ def test_prometheus_scrapes_the_exporter(tmp_path):
     config = tmp_path / "prometheus.yml"
     config.write_text("global:\n  scrape_interval: 1s\nscrape_configs:\n  - job_name: sagmcs\n"
                       f"    static_configs:\n      - targets: ['127.0.0.1:{metrics_port}']\n")
-    proc = subprocess.Popen(["prometheus", f"--config.file={config}",
+    proc = subprocess.Popen([prometheus, f"--config.file={config}",
                              f"--storage.tsdb.path={tmp_path / 'data'}",
                              f"--web.listen-address=127.0.0.1:{web_port}"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)

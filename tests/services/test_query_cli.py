@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -20,11 +20,8 @@ ENV.pop("SAGMCS_TOKEN", None)
 
 
 def query(*argv, timeout=60):
-    started = time.monotonic()
-    proc = subprocess.run([sys.executable, "-m", "services.query", *map(str, argv)], cwd=ROOT,
+    return subprocess.run([sys.executable, "-m", "services.query", *map(str, argv)], cwd=ROOT,
                           env=ENV, capture_output=True, text=True, timeout=timeout)
-    proc.seconds = time.monotonic() - started
-    return proc
 
 
 def one_line_error(proc, status: int, *words: str) -> str:
@@ -189,11 +186,36 @@ def test_out_of_range_numbers_exit_2_before_any_call(argv, flag):
 
 
 def test_unreachable_server_exits_1_within_the_deadline(free_port):
+    """Nothing listens: a call fails at once (UNAVAILABLE), the watch waits --timeout for a
+    connection and gives up."""
     target = f"127.0.0.1:{free_port()}"
-    for command in ("status", "watch"):
-        proc = query(command, "--target", target, "--timeout", 2)
-        one_line_error(proc, 1, "cannot reach", target)
-        assert proc.seconds < 20
+    one_line_error(query("status", "--target", target, "--timeout", 2), 1, "cannot reach", target,
+                   "(unavailable:")
+    one_line_error(query("watch", "--target", target, "--timeout", 2), 1, "cannot reach", target,
+                   "(no connection within 2 s)")
+
+
+@pytest.fixture
+def silent_server():
+    """127.0.0.1:PORT of a socket that takes TCP connections and never answers (no HTTP/2)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen(64)
+        yield f"127.0.0.1:{s.getsockname()[1]}"
+
+
+@pytest.mark.parametrize("command", ["status", "latest", "history", "evaluate"])
+def test_a_silent_server_ends_each_call_at_the_timeout(silent_server, command):
+    """A server that never answers: the call ends with its --timeout deadline (DEADLINE_EXCEEDED,
+    exit 1), not with a hang; evaluate's default deadline is 600 s, so its answer here comes from
+    --timeout 1.5 (the subprocess itself is killed after 60 s)."""
+    one_line_error(query(command, "--target", silent_server, "--timeout", 1.5), 1, "cannot reach",
+                   silent_server, "(deadline_exceeded:")
+
+
+def test_a_silent_server_ends_the_watch_at_the_timeout(silent_server):
+    one_line_error(query("watch", "--target", silent_server, "--timeout", 1.5), 1, "cannot reach",
+                   silent_server, "(no connection within 1.5 s)")
 
 
 def test_token(server):

@@ -17,7 +17,9 @@ import pytest
 import ray  # noqa: E402
 
 from sagmcs.config import load_config  # noqa: E402
+from sagmcs.env.metrics import summarize  # noqa: E402
 from sagmcs.train import checkpoint as ckpt  # noqa: E402
+from sagmcs.train.serial import evaluate_network  # noqa: E402
 from services.api import evaluator_pb2 as pb  # noqa: E402
 from services.api import evaluator_pb2_grpc as pb_grpc  # noqa: E402
 from services.launcher import train_distributed  # noqa: E402
@@ -115,7 +117,16 @@ def test_training_makes_progress(first_run):
     evals = [json.loads(x) for x in (path / "evaluations.jsonl").read_text().splitlines()]
     assert evals and len(evals) == c.evaluations
     assert evals[-1]["updates"] == c.updates and set(evals[-1]["cfe"]) == {"mean", "std"}
-    assert result.final is not None and result.final["cfe"]["mean"] >= 0
+    # the final table is the last recorded evaluation, and that is of the checkpointed weights
+    assert result.final is not None and set(result.final) >= {"cfe", "coverage", "fairness",
+                                                              "energy", "reward"}
+    assert result.final == {k: evals[-1][k] for k in result.final}
+    learner = ckpt.load_checkpoint(path / "checkpoints" / "latest.pt")[1]["learner"]
+    cfg = quick_cfg()
+    again = summarize(evaluate_network(cfg, learner["model"], float(learner["alpha"]),
+                                       cfg.eval.episodes, cfg.eval.seed))
+    for k in result.final:
+        assert again[k] == pytest.approx(result.final[k]), k
     assert (path / "training.jsonl").read_text().count("\n") >= 2
     _, payload = ckpt.load_checkpoint(path / "checkpoints" / "latest.pt", expect=quick_cfg())
     assert payload["counters"] == vars(c)

@@ -1,16 +1,22 @@
 """The serial trainer: run directory, checkpoints, resume, determinism, refusals."""
 
+import copy
 import errno
 import json
+import math
 
+import numpy as np
 import pytest
 import torch
 
 from sagmcs.config import load_config
+from sagmcs.env.metrics import summarize
+from sagmcs.learning.learner import make_learner
 from sagmcs.models import ABLATIONS
 from sagmcs.train import checkpoint as ckpt
+from sagmcs.train import serial
 from sagmcs.train.rundir import RunDirError
-from sagmcs.train.serial import train_serial, with_episodes
+from sagmcs.train.serial import evaluate_network, train_serial, with_episodes
 
 QUICK = ["env.episode_length=10", "replay.min_size=20", "learning.batch_size=8",
          "eval.episodes=2", "eval.interval_updates=8", "learning.updates_per_episode=2"]
@@ -18,6 +24,27 @@ QUICK = ["env.episode_length=10", "replay.min_size=20", "learning.batch_size=8",
 
 def quick_cfg(*extra, episodes=4):
     return with_episodes(load_config("tiny", QUICK + list(extra)), episodes)
+
+
+def assert_same_state(a, b, where="state"):
+    """a and b hold the same keys and the same values: tensors and arrays element by element (and
+    dtype), nested dicts / lists (optimizer states, RNG states) recursively."""
+    if isinstance(a, torch.Tensor):
+        assert isinstance(b, torch.Tensor) and a.dtype == b.dtype and a.shape == b.shape, where
+        assert torch.equal(a, b), f"{where} differs"
+    elif isinstance(a, np.ndarray):
+        np.testing.assert_array_equal(a, b, err_msg=where)
+    elif isinstance(a, dict):
+        assert isinstance(b, dict) and set(a) == set(b), (where, sorted(map(str, a)),
+                                                          sorted(map(str, b)))
+        for k in a:
+            assert_same_state(a[k], b[k], f"{where}[{k!r}]")
+    elif isinstance(a, (list, tuple)):
+        assert isinstance(b, (list, tuple)) and len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            assert_same_state(x, y, f"{where}[{i}]")
+    else:
+        assert a == b, (where, a, b)
 
 
 def test_run_directory_contents(tmp_path):
@@ -35,7 +62,14 @@ def test_run_directory_contents(tmp_path):
     _, payload = ckpt.load_checkpoint(run / "checkpoints" / "best.pt")
     assert payload["counters"]["updates"] == best["updates"]
     assert result.counters.episodes == 4 and result.counters.env_steps == 40
-    assert result.final is not None and result.final["cfe"]["mean"] >= 0
+    # the final table is the last recorded evaluation, and that is of the checkpointed weights
+    assert result.final is not None and set(result.final) >= {"cfe", "coverage", "fairness"}
+    assert result.final == {k: evals[-1][k] for k in result.final}
+    learner = ckpt.load_checkpoint(run / "checkpoints" / "latest.pt")[1]["learner"]
+    cfg = quick_cfg()
+    again = summarize(evaluate_network(cfg, learner["model"], float(learner["alpha"]),
+                                       cfg.eval.episodes, cfg.eval.seed))
+    assert {k: again[k] for k in result.final} == result.final
     assert not list(run.rglob("*.tmp"))
 
 
@@ -108,7 +142,8 @@ def test_every_kind_and_ablation_trains(tmp_path, variant):
     result = train_serial(quick_cfg(*extra, episodes=4), tmp_path / "run")
     assert result.counters.updates > 0 and result.final is not None
     history = [json.loads(x) for x in (tmp_path / "run" / "training.jsonl").read_text().splitlines()]
-    assert all(row.get("loss") is None or row["loss"] == row["loss"] for row in history)  # no NaN
+    losses = [row["loss"] for row in history if row.get("loss") is not None]
+    assert losses and all(math.isfinite(x) for x in losses), losses    # no NaN, no ±inf
 
 
 def test_resume_without_a_checkpoint_is_refused(tmp_path):
@@ -171,3 +206,107 @@ def test_resume_after_a_torn_record(tmp_path):
     assert rows[:len(lines) - 1] == [json.loads(x) for x in lines[:-1]] and len(rows) >= len(lines)
     assert all(a["updates"] < b["updates"] for a, b in zip(rows, rows[1:]))
     assert (tmp_path / "run" / "evaluations.jsonl.torn").read_text() == lines[-1][:40] + "\n"
+
+
+# ------------------------------------------------------------------ resume restores the learner
+
+def test_a_checkpointed_learner_loads_back_tensor_by_tensor(tmp_path):
+    """make_learner + load_state_dict(checkpoint) gives the checkpoint's model, target network,
+    Adam moments, α and its optimizer, and update count, exactly."""
+    cfg = quick_cfg()
+    result = train_serial(cfg, tmp_path / "run")
+    _, payload = ckpt.load_checkpoint(tmp_path / "run" / "checkpoints" / "latest.pt", expect=cfg)
+    saved = payload["learner"]
+    assert saved["updates"] == result.counters.updates > 0
+    assert set(saved) == {"model", "target", "optimizer", "alpha", "alpha_optimizer", "updates"}
+    assert saved["optimizer"]["state"] and saved["alpha_optimizer"]["state"]   # Adam moments
+    learner = make_learner(cfg)
+    fresh = copy.deepcopy(learner.state_dict())
+    with pytest.raises(AssertionError):      # the comparison below is not vacuous
+        assert_same_state(fresh, saved, "fresh learner")
+    learner.load_state_dict(saved)
+    assert_same_state(learner.state_dict(), saved, "learner")
+    assert learner.updates == result.counters.updates
+    assert learner.temperature == float(saved["alpha"])
+    assert_same_state(learner.policy_weights(), saved["model"], "policy weights")
+
+
+def test_resume_starts_from_the_checkpointed_learner_and_rng_states(tmp_path, monkeypatch):
+    """What the resumed trainer holds before its first new step, compared with the checkpoint:
+    the learner state (as state_dict), the actor's, the sampling and torch RNG states."""
+    # target_update_interval 3: the checkpointed target network is not the initial one
+    cfg = quick_cfg("learning.target_update_interval=3", episodes=8)
+    first = train_serial(with_episodes(cfg, 4), tmp_path / "run")
+    _, payload = ckpt.load_checkpoint(tmp_path / "run" / "checkpoints" / "latest.pt", expect=cfg)
+    learners, actors, seen = [], [], {}
+
+    def capture_learner(c):
+        learners.append(make_learner(c))
+        return learners[-1]
+
+    monkeypatch.setattr(serial, "make_learner", capture_learner)
+
+    class Actor(serial.NetworkActor):
+        def __init__(self, *args, **kw):
+            super().__init__(*args, **kw)
+            actors.append(self)
+
+        def load_weights(self, weights, version, alpha=None):
+            if self is actors[0] and "learner" not in seen:   # right after the restore
+                seen["learner"] = copy.deepcopy(learners[0].state_dict())
+                seen["actor_rng"] = copy.deepcopy(self.rng.bit_generator.state)
+                seen["torch_rng"] = torch.get_rng_state().clone()
+                seen["actor_weights"] = {k: v.clone() for k, v in weights.items()}
+                seen["alpha"], seen["version"] = alpha, version
+            super().load_weights(weights, version, alpha)
+
+    class Replay(serial.CompactReplay):
+        def sample(self, batch_size, rng=None, *args, **kw):
+            seen.setdefault("numpy_rng", copy.deepcopy(rng.bit_generator.state))
+            return super().sample(batch_size, rng, *args, **kw)
+
+    monkeypatch.setattr(serial, "NetworkActor", Actor)
+    monkeypatch.setattr(serial, "CompactReplay", Replay)
+    second = train_serial(cfg, tmp_path / "run", resume=True)
+    assert second.counters.episodes == 8 and second.counters.updates > first.counters.updates
+    assert len(learners) == 1 and {"learner", "numpy_rng"} <= set(seen)
+    assert_same_state(seen["learner"], payload["learner"], "resumed learner")
+    assert_same_state(seen["actor_weights"], payload["learner"]["model"], "actor weights")
+    assert seen["alpha"] == float(payload["learner"]["alpha"])
+    assert seen["version"] == payload["counters"]["weights_version"]
+    assert_same_state(seen["actor_rng"], payload["rng"]["actor"], "actor rng")
+    assert_same_state(seen["numpy_rng"], payload["rng"]["numpy"], "sampling rng")
+    assert_same_state(seen["torch_rng"], payload["rng"]["torch"], "torch rng")
+
+
+@pytest.mark.parametrize("kind", ["ms_sdrgn", "maac"])
+def test_an_interrupted_and_resumed_run_ends_as_an_uninterrupted_one(tmp_path, kind):
+    """Stopped after 4 of 8 episodes and resumed, a run ends with the learner, RNG states and
+    evaluations of the same run done in one go (the trainer is deterministic for a seed).
+
+    The replay is not checkpointed: a resumed run refills it. With replay.capacity = one episode
+    batch (E·T = 2·10 steps = replay.min_size) both runs sample from exactly the latest episodes,
+    so the replay's loss does not break the comparison. MAAC also samples with torch's RNG."""
+    cfg = quick_cfg("replay.capacity=20", f"model.kind={kind}", "learning.target_update_interval=3",
+                    episodes=8)
+    assert cfg.services.envs_per_actor * cfg.env.episode_length == cfg.replay.capacity
+    whole = train_serial(cfg, tmp_path / "whole")
+
+    def stop(row):
+        if row["episode"] == 4:
+            raise KeyboardInterrupt
+
+    part = train_serial(cfg, tmp_path / "parts", on_progress=stop)
+    assert part.interrupted and part.counters.episodes == 4 and part.counters.updates > 0
+    resumed = train_serial(cfg, tmp_path / "parts", resume=True)
+    assert resumed.counters == whole.counters and resumed.final == whole.final
+    a = ckpt.load_checkpoint(tmp_path / "whole" / "checkpoints" / "latest.pt")[1]
+    b = ckpt.load_checkpoint(tmp_path / "parts" / "checkpoints" / "latest.pt")[1]
+    assert_same_state(b["learner"], a["learner"], "learner")
+    assert_same_state(b["rng"], a["rng"], "rng")
+
+    def evaluations(run):
+        rows = [json.loads(x) for x in (run / "evaluations.jsonl").read_text().splitlines()]
+        return [{k: v for k, v in r.items() if k != "time"} for r in rows]
+
+    assert evaluations(tmp_path / "parts") == evaluations(tmp_path / "whole")
