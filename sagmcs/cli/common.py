@@ -26,14 +26,19 @@ def add_config_args(p: argparse.ArgumentParser) -> None:
                    help="override a config field, e.g. --set env.num_uavs=10 (repeatable)")
 
 
-def positive_int(text: str) -> int:
+def _integer(text: str, noun: str, ok, expected: str) -> int:
+    """``text`` as an int; ArgumentTypeError "expected {noun}" / "expected {expected}, got …"."""
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
+        raise argparse.ArgumentTypeError(f"expected {noun}, got {text!r}") from None
+    if not ok(value):
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {value}")
     return value
+
+
+def positive_int(text: str) -> int:
+    return _integer(text, "an integer", lambda v: v >= 1, "an integer >= 1")
 
 
 def positive_float(text: str) -> float:
@@ -49,13 +54,7 @@ def positive_float(text: str) -> float:
 
 def port(text: str) -> int:
     """A TCP port in [0, 65535] (0: a free one)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
-    if not 0 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"expected a port in [0, 65535], got {value}")
-    return value
+    return _integer(text, "a port number", lambda v: 0 <= v <= 65535, "a port in [0, 65535]")
 
 
 def int_list(text: str) -> list[int]:
