@@ -113,15 +113,17 @@ def test_invalid_reward_shaping_values_name_the_field(overrides, field):
 
 
 def test_shaping_discount_must_match_gamma_only_when_shaping_is_on():
-    # small has learning.gamma = 0.95 and the default shaping_discount 0.99: fine while shaping is off
-    cfg = load_config("small")
+    # tiny has learning.gamma = 0.9 and the default shaping_discount 0.99: fine while shaping is off
+    cfg = load_config("tiny")
     assert cfg.learning.gamma != cfg.reward.shaping_discount
     with pytest.raises(ConfigError, match=r"^reward\.shaping_discount: .*learning\.gamma"):
-        load_config("small", ["reward.battery_potential=20"])
-    cfg = load_config("small", ["reward.battery_potential=20", "reward.station_potential=5",
-                                "reward.need_threshold=1.0", "reward.shaping_discount=0.95",
-                                "reward.energy_factor=positive",
-                                "learning.explore_to_station_below=0.3"])
+        load_config("tiny", ["reward.battery_potential=20"])
+    with pytest.raises(ConfigError, match=r"^reward\.shaping_discount: .*learning\.gamma"):
+        load_config("small", ["learning.gamma=0.95"])        # small shapes, with γ 0.99
+    cfg = load_config("tiny", ["reward.battery_potential=20", "reward.station_potential=5",
+                               "reward.need_threshold=1.0", "reward.shaping_discount=0.95",
+                               "learning.gamma=0.95", "reward.energy_factor=positive",
+                               "learning.explore_to_station_below=0.3"])
     assert cfg.reward.battery_potential == 20 and cfg.reward.shaping_discount == 0.95
     assert cfg.reward.energy_factor == "positive"
     assert cfg.learning.explore_to_station_below == 0.3

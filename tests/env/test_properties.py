@@ -80,7 +80,8 @@ def test_rollout_invariants(helpers, preset, seed, num_envs, dropout, policy):
         assert np.isfinite(r).all() and not term.any()
         covered.append(info["covered"])
         energies.append(info["energy"])
-        rewards.append(r)
+        np.testing.assert_array_equal(r, env.last_terms.learning)   # task reward + shaping
+        rewards.append(env.last_terms.total)                        # what the metrics count
         f = env.metrics()["fairness"]
         anything = np.sum(covered, axis=0).any(-1)
         assert np.all(f[~anything] == 0.0)

@@ -322,8 +322,8 @@ def test_reward_terms_learning_is_total_plus_shaping():
 
 # --------------------------------------------------------------------------- shaping in the env
 
-SHAPING = ["reward.battery_potential=20", "reward.station_potential=5",
-           "reward.shaping_discount=0.95"]          # small preset: learning.gamma = 0.95
+SHAPING = ["learning.gamma=0.95", "reward.battery_potential=20", "reward.station_potential=5",
+           "reward.shaping_discount=0.95"]
 
 
 def _my_potential(rcfg, env):
@@ -362,7 +362,9 @@ def _greedy_episode(overrides, num_envs=3, seed=7):
 
 @pytest.fixture(scope="module")
 def shaped_runs():
-    return _greedy_episode([]), _greedy_episode(SHAPING)
+    # the small preset shapes by default: "off" turns both potentials off explicitly
+    return (_greedy_episode(["reward.battery_potential=0", "reward.station_potential=0"]),
+            _greedy_episode(SHAPING))
 
 
 def test_env_shaping_leaves_task_reward_unchanged(shaped_runs):
