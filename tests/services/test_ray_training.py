@@ -54,15 +54,17 @@ def test_ctrl_c_writes_a_final_checkpoint(tmp_path):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                             start_new_session=True)
     try:
-        deadline = time.monotonic() + 90
+        # bounds generous enough for a slow local-cluster start on a loaded 2-core machine
+        deadline = time.monotonic() + 240
+        training = run / "training.jsonl"
         while time.monotonic() < deadline and proc.poll() is None:
-            training = run / "training.jsonl"
             if training.is_file() and training.read_text().count("\n") >= 4:
                 break
             time.sleep(0.5)
         assert proc.poll() is None, proc.communicate()[1][-2000:]
+        assert training.is_file() and training.read_text().count("\n") >= 4, "no training rows"
         os.killpg(proc.pid, signal.SIGINT)
-        out, err = proc.communicate(timeout=60)
+        out, err = proc.communicate(timeout=180)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
