@@ -7,8 +7,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from sagmcs.cli.common import (UsageError, config_from_args, console, metrics_table,
-                               stop_on_signals)
+from sagmcs.cli.common import UsageError, config_from_args, console, metrics_table
 from sagmcs.config import Config, load_config
 
 
@@ -43,14 +42,12 @@ def cmd_train(args) -> int:
                 f"eval CFE {cfe}  α {row.get('alpha', float('nan')):.4f}"))
 
         try:
-            with stop_on_signals() as stopped:
-                result = train_serial(cfg, run_dir, resume=args.resume, on_progress=on_progress)
+            result = train_serial(cfg, run_dir, resume=args.resume, on_progress=on_progress)
         except BaseException:
             if not progress.tasks[0].completed:
                 progress.live.transient = True   # refused at start-up: the error line, no bar
             raise
-    code = report_training(cfg, result, run_dir, args.json)
-    return 128 + stopped["signal"] if result.interrupted and stopped["signal"] else code
+    return report_training(cfg, result, run_dir, args.json)
 
 
 def report_training(cfg: Config, result, run_dir: Path, as_json: bool, extra: dict | None = None,
