@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import signal
 import sys
+from contextlib import contextmanager
 
 from sagmcs.config import PRESETS, Config, load_config
 
@@ -59,6 +61,29 @@ def port(text: str) -> int:
 
 def int_list(text: str) -> list[int]:
     return [positive_int(part) for part in text.split(",") if part.strip()]
+
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+@contextmanager
+def stop_on_signals():
+    """SIGTERM and SIGHUP (Kubernetes, ``ray job stop``, systemd, a closed terminal) stop a command
+    the way Ctrl-C does: as a KeyboardInterrupt, so training writes its final checkpoint. SIGINT is
+    re-armed too (a shell starts background jobs with it ignored). Yields a dict whose ``signal``
+    is the number of the signal received (None until then); the exit status is 128 + it."""
+    got = {"signal": None}
+
+    def handler(signum, frame):
+        got["signal"] = signum
+        raise KeyboardInterrupt
+
+    previous = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
+    try:
+        yield got
+    finally:
+        for s, old in previous.items():
+            signal.signal(s, old)
 
 
 def console(stderr: bool = False):

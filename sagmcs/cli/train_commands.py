@@ -7,7 +7,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from sagmcs.cli.common import UsageError, config_from_args, console, metrics_table
+from sagmcs.cli.common import (UsageError, config_from_args, console, metrics_table,
+                               stop_on_signals)
 from sagmcs.config import Config, load_config
 
 
@@ -42,12 +43,14 @@ def cmd_train(args) -> int:
                 f"eval CFE {cfe}  α {row.get('alpha', float('nan')):.4f}"))
 
         try:
-            result = train_serial(cfg, run_dir, resume=args.resume, on_progress=on_progress)
+            with stop_on_signals() as stopped:
+                result = train_serial(cfg, run_dir, resume=args.resume, on_progress=on_progress)
         except BaseException:
             if not progress.tasks[0].completed:
                 progress.live.transient = True   # refused at start-up: the error line, no bar
             raise
-    return report_training(cfg, result, run_dir, args.json)
+    code = report_training(cfg, result, run_dir, args.json)
+    return 128 + stopped["signal"] if result.interrupted and stopped["signal"] else code
 
 
 def report_training(cfg: Config, result, run_dir: Path, as_json: bool, extra: dict | None = None,

@@ -153,3 +153,35 @@ def test_an_os_error_while_training_is_one_line(monkeypatch, capsys):
     monkeypatch.setattr(sagmcs.train.serial, "train_serial", disk_full)
     assert main(["train", "--serial", "--preset", "tiny", "--json"]) == 1
     assert capsys.readouterr().err == "sagmcs: error: [Errno 28] No space left on device\n"
+
+
+@pytest.mark.parametrize("signame", ["SIGTERM", "SIGHUP"])
+def test_stop_signal_writes_the_final_checkpoint(tmp_path, signame):
+    """SIGTERM/SIGHUP take Ctrl-C's path: the final checkpoint holds every finished batch (at
+    most the one batch whose record was not yet written more), one line, exit 128 + signal."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import torch
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "sagmcs", "train", "--serial", "--preset", "tiny",
+                             "--episodes", "100000", "--run-dir", str(run_dir), *QUICK],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    rows = run_dir / "training.jsonl"
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and proc.poll() is None:
+        if rows.is_file() and len(rows.read_text().splitlines()) >= 6:
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, proc.stderr.read()
+    proc.send_signal(getattr(signal, signame))
+    out, err = proc.communicate(timeout=240)
+    assert proc.returncode == 128 + getattr(signal, signame), err[-2000:]
+    assert "interrupted: final checkpoint written" in out
+    last = json.loads(rows.read_text().splitlines()[-1])
+    saved = torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=True)["counters"]
+    batch = 2                                   # tiny: services.envs_per_actor episodes a batch
+    assert last["episode"] <= saved["episodes"] <= last["episode"] + batch
+    assert saved["updates"] >= last["updates"] > 0
