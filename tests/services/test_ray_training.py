@@ -52,7 +52,10 @@ def test_ctrl_c_writes_a_final_checkpoint(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "services.cli", "train", "--preset", "tiny",
                              *args, "--episodes", "100000", "--run-dir", str(run), "--json"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                            start_new_session=True)
+                            start_new_session=True,
+                            # a suite started in the background inherits SIGINT ignored; a
+                            # terminal's Ctrl-C reaches a driver that has its default handler
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         # bounds generous enough for a slow local-cluster start on a loaded 2-core machine
         deadline = time.monotonic() + 240
