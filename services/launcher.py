@@ -94,6 +94,9 @@ def train_distributed(cfg: Config, run_dir: str | Path, num_actors: int | None =
     S = int(num_shards or cfg.services.num_shards)
     if N < 1 or S < 1:
         raise ValueError(f"num_actors and num_shards must be >= 1, got {N} and {S}")
+    if ln.demo_fraction > 0:
+        raise ValueError("learning.demo_fraction: demonstrations are a serial-trainer option for "
+                         "now; train with --serial or set it to 0")
     if duration is not None and not 0 < duration < float("inf"):     # nan fails both
         raise ValueError(f"duration: expected seconds > 0, got {duration}")
     for name, value in (("metrics_port", metrics_port), ("grpc_port", grpc_port)):

@@ -234,6 +234,17 @@ class LearningConfig:
     explore_to_station_below: float = 0.0
     """Battery φ below which an exploratory (ε) action flies toward the nearest station at full
     thrust instead of being uniform (0 = off, as the paper). Uses the agent's own observation."""
+    demo_fraction: float = 0.0
+    """Learning from demonstrations (DQfD, Hester et al. 2018; 0 = off, as the paper): this share
+    of each acting batch's envs is flown by the greedy heuristic, their episodes are kept in a
+    demonstration replay of ``demo_fraction``·replay.capacity steps that newer episodes of the
+    policy never evict, and this share of every learner batch is drawn from it."""
+    demo_margin: float = 0.0
+    """Margin l of DQfD's supervised loss on demonstrated UAV-steps, max_a[Q(s,a) + l·(a ≠ a_E)]
+    − Q(s, a_E), added to the TD loss with weight 1 (0 = demonstrations are ordinary data)."""
+    demo_margin_below: float = 1.0
+    """Apply the margin only where the UAV's battery φ is below this (1 = every demonstrated
+    step; 0.3 = only where greedy heads for a station)."""
 
 
 @dataclass(frozen=True)

@@ -104,8 +104,13 @@ def validate(cfg: Config) -> None:
     _check(ln.precision in ("fp32", "bf16"), "learning.precision",
            f"must be fp32 or bf16, got {ln.precision!r}")
     for name in ("target_entropy_fraction", "epsilon_start", "epsilon_end", "epsilon_soft_floor",
-                 "epsilon_decay_fraction", "explore_to_station_below"):
+                 "epsilon_decay_fraction", "explore_to_station_below", "demo_margin_below"):
         _fraction(ln, "learning", name)
+    _check(0.0 <= ln.demo_fraction < 1.0, "learning.demo_fraction",
+           f"must be in [0, 1), got {ln.demo_fraction}")
+    _positive(ln, "learning", "demo_margin", strict=False)
+    _check(ln.demo_margin == 0 or m.kind != "maac", "learning.demo_margin",
+           "applies to the Q-learners (ms_sdrgn, dqn, dgn), not maac; set it to 0")
 
     rp = cfg.replay
     _positive_int(rp, "replay", "capacity")

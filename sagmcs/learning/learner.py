@@ -94,7 +94,9 @@ class QLearner(Learner):
                 y = losses.soft_q_target(rewards, next_q, alpha, gamma, done)
             else:
                 y = losses.max_q_target(rewards, next_q, gamma, done)
-        loss = losses.q_loss(q, actions, y)
+        td_loss = losses.q_loss(q, actions, y)
+        margin = self._demo_margin(batch, inp, q, actions)
+        loss = td_loss if margin is None else td_loss + margin
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), GRAD_CLIP)
@@ -110,8 +112,22 @@ class QLearner(Learner):
         self.updates += 1
         if self.updates % ln.target_update_interval == 0:
             self.target.load_state_dict(self.model.state_dict())
+        extra = {} if margin is None else {"td_loss": float(td_loss.detach()),
+                                           "demo_margin_loss": float(margin.detach())}
         return {"loss": float(loss.detach()), "alpha": self.temperature, "entropy": float(mean_entropy),
-                "grad_norm": float(grad_norm), **_q_stats(q.detach(), actions, y)}
+                "grad_norm": float(grad_norm), **_q_stats(q.detach(), actions, y), **extra}
+
+    def _demo_margin(self, batch, inp, q, actions):
+        """DQfD's margin loss on the batch's demonstrated UAV-steps below learning.demo_margin_below
+        battery, or None when the batch has no demonstrations or the margin is 0."""
+        ln = self.cfg.learning
+        if ln.demo_margin <= 0 or "demo" not in batch:
+            return None
+        demo = torch.from_numpy(np.asarray(batch["demo"], dtype=bool))[:, None]
+        battery = inp["self"][..., 4]
+        mask = demo & (battery < ln.demo_margin_below) if ln.demo_margin_below < 1 else \
+            demo.expand_as(battery)
+        return losses.margin_loss(q, actions, ln.demo_margin, mask)
 
     # ------------------------------------------------------------------ weights and state
     def policy_weights(self) -> dict[str, torch.Tensor]:

@@ -51,6 +51,18 @@ def q_loss(q: torch.Tensor, actions: torch.Tensor, target: torch.Tensor) -> torc
     return F.mse_loss(taken, target.detach())
 
 
+def margin_loss(q: torch.Tensor, expert_actions: torch.Tensor, margin: float,
+                mask: torch.Tensor) -> torch.Tensor:
+    """DQfD's large-margin loss, mean over the ``mask``-ed (B, U) entries of
+    max_a[Q(s, a) + l·(a ≠ a_E)] − Q(s, a_E) (0 where nothing is masked): it is 0 once the
+    expert's action leads every other by at least l, and pulls Q(s, a_E) up otherwise."""
+    penalty = torch.full_like(q, float(margin)).scatter(-1, expert_actions[..., None], 0.0)
+    expert = q.gather(-1, expert_actions[..., None]).squeeze(-1)
+    gap = (q + penalty).max(-1).values - expert
+    weight = mask.to(q.dtype)
+    return (gap * weight).sum() / weight.sum().clamp(min=1.0)
+
+
 def target_entropy(num_actions: int, fraction: float) -> float:
     """H_target = p_α·log |A|."""
     return fraction * math.log(num_actions)

@@ -20,6 +20,7 @@ from sagmcs.config import Config, ConfigError
 from sagmcs.env.batched import SagMcsEnv
 from sagmcs.env.metrics import DIAGNOSTIC_NAMES, METRIC_NAMES, summarize
 from sagmcs.learning.actor import NetworkActor
+from sagmcs.learning.demonstrations import Demonstrations
 from sagmcs.learning.learner import make_learner
 from sagmcs.models import build_model
 from sagmcs.replay import CompactReplay, EpisodeCollector
@@ -86,6 +87,7 @@ def train_serial(cfg: Config, run_dir: str | Path, resume: bool = False,
         torch.set_rng_state(payload["rng"]["torch"])
     actor.load_weights(learner.policy_weights(), counters.weights_version, learner.temperature)
     env = SagMcsEnv(cfg.env, cfg.reward, num_envs=E, seed=0)
+    demo = Demonstrations(cfg, env, hidden_size, seed=ln.seed + 3)
     history = run.read_evaluations()
 
     def save(name: str = "latest.pt") -> None:
@@ -121,22 +123,26 @@ def train_serial(cfg: Config, run_dir: str | Path, resume: bool = False,
             collector = EpisodeCollector(env, hidden_size)
             collector.start(info, actor.hidden_numpy(E, env.num_agents))
             for _ in range(cfg.env.episode_length):
-                actions = actor.act(obs, info)
+                actions = demo.override(actor.act(obs, info), obs, info)
                 obs, reward, _, _, info = env.step(actions)
                 collector.add(actions, reward, info, actor.hidden_numpy(E, env.num_agents))
-            train_metrics = info["final_metrics"]
+            ours = slice(demo.num_demo_envs, E)      # the policy's envs; the rest are demonstrations
+            train_metrics = {k: v[ours] for k, v in info["final_metrics"].items()}
 
             # ---------------------------------------------------------- 3. storing
-            for episode in collector.finish(counters.weights_version):
+            own, _ = demo.split(collector.finish(counters.weights_version))
+            for episode in own:
                 replay.add(episode)
             counters.episodes += E
             counters.env_steps += E * cfg.env.episode_length
 
             # ---------------------------------------------------------- 4. learning
-            if len(replay) >= max(cfg.replay.min_size, ln.batch_size):
+            if len(replay) >= max(cfg.replay.min_size, ln.batch_size) and demo.ready(ln.batch_size):
                 for _ in range(ln.updates_per_episode * E):
-                    stats = learner.update(replay.sample(ln.batch_size, rng, ln.n_step,
-                                                         ln.gamma))
+                    batch = (demo.sample(replay, ln.batch_size, rng, ln.n_step, ln.gamma)
+                             if demo.enabled else
+                             replay.sample(ln.batch_size, rng, ln.n_step, ln.gamma))
+                    stats = learner.update(batch)
                     counters.updates += 1
                 counters.weights_version = counters.updates
                 actor.load_weights(learner.policy_weights(), counters.weights_version,
