@@ -146,3 +146,13 @@ def test_non_finite_overrides_name_the_field(override, message):
     with pytest.raises(ConfigError) as err:
         load_config("tiny", [override])
     assert message in str(err.value)
+
+
+def test_exponent_notation_without_a_dot_is_a_number():
+    """YAML 1.1 reads 3e-3 as a string; --set and config files accept it for numeric fields."""
+    cfg = load_config("tiny", ["learning.lr=3e-3", "learning.episodes=2E3"])
+    assert cfg.learning.lr == 0.003 and cfg.learning.episodes == 2000
+    with pytest.raises(ConfigError, match="learning.episodes: expected an integer"):
+        load_config("tiny", ["learning.episodes=25e-1"])
+    with pytest.raises(ConfigError, match="model.kind"):
+        load_config("tiny", ["model.kind=1e3"])

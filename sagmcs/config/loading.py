@@ -6,6 +6,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import re
 import typing
 from dataclasses import fields, replace
 from pathlib import Path
@@ -96,8 +97,14 @@ def _parse_scalar(raw: str) -> Any:
         return raw
 
 
+#: 3e-3 and 1E5: YAML 1.1 reads exponent notation without a dot as a string.
+_EXPONENT = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)[eE][+-]?\d+")
+
+
 def _coerce(path: str, hint: Any, value: Any) -> Any:
     origin = typing.get_origin(hint)
+    if hint in (int, float) and isinstance(value, str) and _EXPONENT.fullmatch(value.strip()):
+        value = float(value)
     if hint is bool:
         if isinstance(value, bool):
             return value

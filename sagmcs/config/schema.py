@@ -190,6 +190,9 @@ class ModelConfig:
     battery_gated_self: bool = False
     """Also feed (1 − φ)·self to the self encoder, so that values depending on battery need ×
     station direction are linear in its input (off = the paper's encoder)."""
+    station_features: bool = False
+    """Also feed the self encoder the nearest station's unit direction, distance and need ×
+    direction, computed from the agent's own self observation (off = the paper's encoder)."""
 
 
 @dataclass(frozen=True)

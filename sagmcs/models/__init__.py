@@ -42,7 +42,8 @@ def build_model(model_cfg: ModelConfig, env_cfg: EnvConfig) -> nn.Module:
     """The network for ``model_cfg.kind``, sized for ``env_cfg``."""
     widths = dict(hidden=model_cfg.hidden, heads=model_cfg.heads, head_dim=model_cfg.head_dim,
                   shared_satellite=model_cfg.shared_satellite,
-                  battery_gated_self=model_cfg.battery_gated_self)
+                  battery_gated_self=model_cfg.battery_gated_self,
+                  station_features=model_cfg.station_features)
     kind = model_cfg.kind
     if kind == "ms_sdrgn":
         return GraphQNetwork(env_cfg, gat_layers=model_cfg.gat_layers,

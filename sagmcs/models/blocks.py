@@ -109,6 +109,24 @@ class SatelliteEncoder(nn.Module):
         return torch.cat([env_embedding, torch.relu(cell).to(env_embedding.dtype)], dim=-1)
 
 
+#: Width of :func:`nearest_station_features`.
+STATION_FEATURES = 5
+
+
+def nearest_station_features(own: Tensor) -> Tensor:
+    """(…, 5) from an agent's self observation (…, 5 + 2C) (φ at index 4, then (Δx, Δy)/L to
+    every station): the unit vector to the nearest station, its distance /L, and that unit vector
+    times the battery need 1 − φ. The nearest station's direction is an argmin and an atan2 away
+    from the raw offsets, which a small MLP fits poorly; here it is given, and need × direction
+    (what decides whether to head home) is linear in it."""
+    delta = own[..., 5:].unflatten(-1, (-1, 2))                              # (…, C, 2)
+    nearest = (delta * delta).sum(-1).argmin(-1, keepdim=True)                # (…, 1)
+    d = delta.gather(-2, nearest[..., None].expand(*nearest.shape, 2)).squeeze(-2)
+    dist = d.norm(dim=-1, keepdim=True)
+    unit = d / dist.clamp(min=1e-6)
+    return torch.cat([unit, dist, (1.0 - own[..., 4:5]) * unit], dim=-1)
+
+
 class ObservationEncoder(nn.Module):
     """inp → e (B, U, out_dim) = concat(e_local, e_global, e_self) (eq. 9), optionally followed by
     a fusing Linear+ReLU (the baselines' MLP encoder).
@@ -120,15 +138,18 @@ class ObservationEncoder(nn.Module):
     """
 
     def __init__(self, env_cfg: EnvConfig, hidden: int, local_cnn: bool, global_cnn: bool,
-                 shared_satellite: bool = False, fuse: bool = False, battery_gated_self: bool = False):
+                 shared_satellite: bool = False, fuse: bool = False, battery_gated_self: bool = False,
+                 station_features: bool = False):
         super().__init__()
         self.battery_gated_self = battery_gated_self
+        self.station_features = station_features
         S, half, quarter = env_cfg.window, max(hidden // 2, 1), max(hidden // 4, 1)
         self.local_net = GridEncoder((3, S, S), LOCAL_CONVS if local_cnn else (), (hidden, half))
         self.global_net = SatelliteEncoder(
             env_cfg.satellite_size, GLOBAL_CONVS if global_cnn else (),
             (half,) if global_cnn else (hidden, half), shared=shared_satellite, cell_dim=quarter)
-        self.self_net = mlp(env_cfg.self_dim * (2 if battery_gated_self else 1), (quarter,))
+        self_dim = env_cfg.self_dim * (2 if battery_gated_self else 1)
+        self.self_net = mlp(self_dim + (STATION_FEATURES if station_features else 0), (quarter,))
         self.out_dim = self.local_net.out_dim + self.global_net.out_dim + quarter
         self.fuse = mlp(self.out_dim, (hidden,)) if fuse else nn.Identity()
         if fuse:
@@ -141,6 +162,8 @@ class ObservationEncoder(nn.Module):
         own = inp["self"]
         if self.battery_gated_self:       # (1 − φ)·self: battery × direction terms become linear
             own = torch.cat([own, (1.0 - own[..., 4:5]) * own], dim=-1)
+        if self.station_features:
+            own = torch.cat([own, nearest_station_features(inp["self"])], dim=-1)
         e_self = self.self_net(own)
         return self.fuse(torch.cat([e_local, e_global.to(e_local.dtype), e_self.to(e_local.dtype)],
                                    dim=-1))

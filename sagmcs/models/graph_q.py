@@ -32,11 +32,13 @@ class GraphQNetwork(nn.Module):
     def __init__(self, env_cfg: EnvConfig, hidden: int = 256, heads: int = 4, head_dim: int = 64,
                  gat_layers: int = 2, recurrent: bool = True, local_cnn: bool = True,
                  global_cnn: bool = True, fuse_encoder: bool = False,
-                 shared_satellite: bool = False, battery_gated_self: bool = False):
+                 shared_satellite: bool = False, battery_gated_self: bool = False,
+                 station_features: bool = False):
         super().__init__()
         self.encoder = ObservationEncoder(env_cfg, hidden, local_cnn, global_cnn,
                                           shared_satellite, fuse=fuse_encoder,
-                                          battery_gated_self=battery_gated_self)
+                                          battery_gated_self=battery_gated_self,
+                                          station_features=station_features)
         dims = [self.encoder.out_dim]
         self.gat = nn.ModuleList()
         for _ in range(gat_layers):

@@ -27,13 +27,15 @@ class MAAC(nn.Module):
     hidden_size = 0
 
     def __init__(self, env_cfg: EnvConfig, hidden: int = 256, heads: int = 4, head_dim: int = 64,
-                 shared_satellite: bool = False, battery_gated_self: bool = False):
+                 shared_satellite: bool = False, battery_gated_self: bool = False,
+                 station_features: bool = False):
         super().__init__()
 
         def encoder() -> ObservationEncoder:
             return ObservationEncoder(env_cfg, hidden, local_cnn=False, global_cnn=False,
                                       shared_satellite=shared_satellite, fuse=True,
-                                      battery_gated_self=battery_gated_self)
+                                      battery_gated_self=battery_gated_self,
+                                      station_features=station_features)
 
         self.actor_encoder = encoder()
         self.actor_head = nn.Sequential(mlp(hidden, (hidden,)), nn.Linear(hidden, NUM_ACTIONS))

@@ -214,3 +214,32 @@ def test_battery_gated_self_feeds_need_times_self(kind):
         before = enc(inp)
         inp["self"][..., 5:] += 0.5                   # station offsets move: invisible at φ = 1
         assert torch.allclose(enc(inp), before)
+
+
+def test_nearest_station_features_point_at_the_nearest_station():
+    from sagmcs.models.blocks import STATION_FEATURES, nearest_station_features
+    # φ = 0.25, two stations: (+0.3, 0) and (0, −0.1) → the second is nearest
+    own = torch.tensor([[0.5, 0.5, 0.0, 0.0, 0.25, 0.3, 0.0, 0.0, -0.1]])
+    f = nearest_station_features(own)
+    assert f.shape == (1, STATION_FEATURES)
+    torch.testing.assert_close(f[0], torch.tensor([0.0, -1.0, 0.1, 0.0, -0.75]))
+    at_station = own.clone()
+    at_station[0, 7:] = 0.0                        # on top of a station: finite, no direction
+    assert torch.isfinite(nearest_station_features(at_station)).all()
+    batched = nearest_station_features(own.expand(2, 3, -1))
+    assert batched.shape == (2, 3, STATION_FEATURES) and torch.equal(batched[1, 2], f[0])
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_station_features_widen_the_self_encoder_only(kind):
+    from sagmcs.models.blocks import STATION_FEATURES
+    plain, wide = model_for(kind), model_for(kind, station_features=True)
+    check_outputs(wide, random_input(TINY.env, batch=2), 2, TINY.env.num_uavs)
+    enc = wide.encoder if kind != "maac" else wide.actor_encoder
+    plain_enc = plain.encoder if kind != "maac" else plain.actor_encoder
+    assert enc.self_net[0].in_features == plain_enc.self_net[0].in_features + STATION_FEATURES
+    inp = random_input(TINY.env, batch=1)
+    with torch.no_grad():
+        before = enc(inp)
+        inp["self"][..., 5:] *= -1.0                 # every station mirrored: the input changes
+        assert not torch.allclose(enc(inp), before)
