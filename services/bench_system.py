@@ -50,15 +50,14 @@ class _Rows:
 def bench_system(cfg, seconds: float, actor_counts=(1, 2)) -> dict:
     """The serial trainer for about ``seconds`` (its episode budget is sized from a short probe),
     then the Ray service for ``seconds`` with each actor count. The replay limiter's
-    samples-per-insert is set to the serial trainer's ratio (updates per episode × batch / T)."""
+    samples-per-insert is replay.samples_per_insert, the ratio the serial trainer obeys too."""
     from sagmcs.bench import machine_info
     from sagmcs.train.serial import train_serial, with_episodes
     from services.launcher import start_ray, train_distributed
 
     ln, T = cfg.learning, cfg.env.episode_length
-    spi = ln.updates_per_episode * ln.batch_size / T
-    cfg = replace(cfg, replay=replace(cfg.replay, samples_per_insert=spi),
-                  eval=replace(cfg.eval, interval_updates=10 ** 9))
+    spi = cfg.replay.samples_per_insert
+    cfg = replace(cfg, eval=replace(cfg.eval, interval_updates=10 ** 9))
     report = {"preset": cfg.preset, **machine_info(), "samples_per_insert": spi, "runs": []}
     with tempfile.TemporaryDirectory() as tmp:
         E = cfg.services.envs_per_actor

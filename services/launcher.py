@@ -122,7 +122,7 @@ def train_distributed(cfg: Config, run_dir: str | Path, num_actors: int | None =
             cfg, i, capacity, hidden, min_size, spi, error_buffer, seed=ln.seed)) for i in range(S)]
         learner = Component("learner", lambda: LearnerActor.remote(
             cfg, str(run.path), store, [s.handle for s in shards],
-            publish_every or max(1, ln.updates_per_episode),
+            publish_every or max(1, round(cfg.updates_per_episode)),
             resume or run.latest_checkpoint() is not None))    # a re-created learner resumes
         actors = [Component(f"rollout-{i}", lambda i=i: RolloutActor.remote(cfg, i))
                   for i in range(N)]
@@ -155,7 +155,7 @@ def train_distributed(cfg: Config, run_dir: str | Path, num_actors: int | None =
         try:
             driving = True
             return _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s,
-                          updates_per_call or max(1, ln.updates_per_episode),
+                          updates_per_call or max(1, round(cfg.updates_per_episode)),
                           store, shards, learner, actors, evaluator, exporter)
         finally:
             if exporter is not None:

@@ -18,6 +18,7 @@ import numpy as np
 import ray
 
 from sagmcs.learning.learner import make_learner
+from sagmcs.replay import concat_batches
 from sagmcs.train import checkpoint as ckpt
 from services.faults import FaultPoint
 
@@ -28,21 +29,6 @@ SKIP_SECONDS = 1.0
 def split(total: int, parts: int) -> list[int]:
     base, extra = divmod(int(total), int(parts))
     return [base + (1 if i < extra else 0) for i in range(parts)]
-
-
-def concat_batches(parts: list[dict[str, Any]]) -> dict[str, Any]:
-    """One batch from shard batches (nested dicts of arrays; None stays None)."""
-    if len(parts) == 1:
-        return parts[0]
-    out = {}
-    for key, first in parts[0].items():
-        if first is None:
-            out[key] = None
-        elif isinstance(first, dict):
-            out[key] = concat_batches([p[key] for p in parts])
-        else:
-            out[key] = np.concatenate([p[key] for p in parts], axis=0)
-    return out
 
 
 @ray.remote(num_cpus=0.5, max_restarts=0)

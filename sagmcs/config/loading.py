@@ -60,6 +60,9 @@ def config_from_dict(data: Mapping[str, Any]) -> Config:
     the named preset (default paper) with the mapping's fields merged over it."""
     data = dict(data)
     data.pop("config_hash", None)
+    if isinstance(data.get("learning"), Mapping) and "updates_per_episode" in data["learning"]:
+        # configs stored before replay.samples_per_insert became the one replay-ratio knob
+        data["learning"] = {k: v for k, v in data["learning"].items() if k != "updates_per_episode"}
     name = str(data.pop("preset", "paper"))
     return replace(_merge(preset(name), data, prefix=""), preset=name)
 

@@ -205,8 +205,6 @@ class LearningConfig:
     """Adam learning rate."""
     batch_size: int = 256
     """Joint transitions (one env step, all agents) per update."""
-    updates_per_episode: int = 4
-    """Learner updates per collected episode."""
     target_update_interval: int = 20
     """Hard target copy every this many updates."""
     episodes: int = 50_000
@@ -259,7 +257,9 @@ class ReplayConfig:
     min_size: int = 1_000
     """Env steps before learning starts."""
     samples_per_insert: float = 10.0
-    """Rate limiter target."""
+    """The replay ratio: transitions the learner samples per env step stored, in both modes (the
+    serial trainer runs that many batches' worth of updates after each acting batch; the
+    distributed replay's rate limiter holds it). Updates per episode = this × T / batch_size."""
     max_bytes: int = 2 * 1024**3
     """Byte budget across shards."""
 
@@ -312,3 +312,9 @@ class Config:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    @property
+    def updates_per_episode(self) -> float:
+        """Learner updates per stored episode that the replay ratio asks for:
+        replay.samples_per_insert × env.episode_length / learning.batch_size."""
+        return self.replay.samples_per_insert * self.env.episode_length / self.learning.batch_size

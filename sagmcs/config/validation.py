@@ -99,7 +99,7 @@ def validate(cfg: Config) -> None:
     _check(0.0 <= ln.gamma <= 1.0, "learning.gamma", f"must be in [0, 1], got {ln.gamma}")
     for name in ("lr", "alpha_lr", "alpha_init", "reward_scale"):
         _positive(ln, "learning", name)
-    for name in ("batch_size", "updates_per_episode", "target_update_interval", "episodes", "n_step"):
+    for name in ("batch_size", "target_update_interval", "episodes", "n_step"):
         _positive_int(ln, "learning", name)
     _check(ln.precision in ("fp32", "bf16"), "learning.precision",
            f"must be fp32 or bf16, got {ln.precision!r}")

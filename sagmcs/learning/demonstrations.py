@@ -19,7 +19,7 @@ import numpy as np
 
 from sagmcs.config import Config
 from sagmcs.policies import GreedyPolicy
-from sagmcs.replay import CompactReplay
+from sagmcs.replay import CompactReplay, concat_batches
 
 
 def demo_env_count(num_envs: int, fraction: float) -> int:
@@ -28,21 +28,6 @@ def demo_env_count(num_envs: int, fraction: float) -> int:
     if fraction <= 0:
         return 0
     return int(min(max(round(num_envs * fraction), 1), max(num_envs - 1, 0)))
-
-
-def concat_batches(first: dict[str, Any], second: dict[str, Any]) -> dict[str, Any]:
-    """One batch of the rows of ``first`` then those of ``second`` (same keys; nested dicts such
-    as obs are joined key by key, None stays None)."""
-    out: dict[str, Any] = {}
-    for key, value in first.items():
-        other = second[key]
-        if isinstance(value, dict):
-            out[key] = {k: np.concatenate([value[k], other[k]]) for k in value}
-        elif value is None:
-            out[key] = None
-        else:
-            out[key] = np.concatenate([np.asarray(value), np.asarray(other)])
-    return out
 
 
 class Demonstrations:
@@ -89,6 +74,6 @@ class Demonstrations:
         if k == 0:
             return {**ours, "demo": np.zeros(batch_size, dtype=bool)}
         theirs = self.replay.sample(k, rng, n_step, gamma)
-        batch = concat_batches(ours, theirs)
+        batch = concat_batches([ours, theirs])
         batch["demo"] = np.arange(batch_size) >= batch_size - k
         return batch

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import Any
 
 import numpy as np
 
@@ -46,6 +47,22 @@ def full_obs_bytes_per_step(env_cfg) -> int:
     """Bytes of one env step's observation and next observation stored as float32 arrays, in the
     batched API's layout (the satellite map once per env plus each UAV's snapshot cell)."""
     return 2 * 4 * sum(math.prod(s) for s in obs_shapes(env_cfg).values())
+
+
+def concat_batches(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    """One batch of the rows of ``parts`` in order (sampled batches: nested dicts of arrays,
+    None stays None), e.g. the parts a batch was sampled in from several replay shards."""
+    if len(parts) == 1:
+        return parts[0]
+    out = {}
+    for key, first in parts[0].items():
+        if first is None:
+            out[key] = None
+        elif isinstance(first, dict):
+            out[key] = concat_batches([p[key] for p in parts])
+        else:
+            out[key] = np.concatenate([p[key] for p in parts], axis=0)
+    return out
 
 
 class CompactReplay:

@@ -114,6 +114,7 @@ def train_serial(cfg: Config, run_dir: str | Path, resume: bool = False,
     steps_at_start, updates_at_start = counters.env_steps, counters.updates
     next_eval = (counters.updates // cfg.eval.interval_updates + 1) * cfg.eval.interval_updates
     interrupted = False
+    owed = 0.0                        # updates the replay ratio asks for and not yet run
     try:
         while counters.episodes < ln.episodes:
             # ---------------------------------------------------------- 2. acting
@@ -138,7 +139,9 @@ def train_serial(cfg: Config, run_dir: str | Path, resume: bool = False,
 
             # ---------------------------------------------------------- 4. learning
             if len(replay) >= max(cfg.replay.min_size, ln.batch_size) and demo.ready(ln.batch_size):
-                for _ in range(ln.updates_per_episode * E):
+                owed += cfg.updates_per_episode * E        # the replay ratio, fractions carried over
+                for _ in range(int(owed + 1e-9)):
+                    owed -= 1
                     batch = (demo.sample(replay, ln.batch_size, rng, ln.n_step, ln.gamma)
                              if demo.enabled else
                              replay.sample(ln.batch_size, rng, ln.n_step, ln.gamma))

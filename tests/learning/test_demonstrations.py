@@ -8,10 +8,10 @@ import torch
 from sagmcs.config import ConfigError, load_config
 from sagmcs.env.batched import SagMcsEnv
 from sagmcs.learning import losses
-from sagmcs.learning.demonstrations import Demonstrations, concat_batches, demo_env_count
+from sagmcs.learning.demonstrations import Demonstrations, demo_env_count
 from sagmcs.learning.learner import make_learner
 from sagmcs.policies import GreedyPolicy
-from sagmcs.replay import CompactReplay, EpisodeCollector
+from sagmcs.replay import CompactReplay, EpisodeCollector, concat_batches
 
 
 @pytest.mark.parametrize("envs, fraction, expected", [
@@ -62,7 +62,7 @@ def test_concat_batches_keeps_rows_in_order_and_none_as_none():
     cfg = load_config("tiny", ["model.recurrent=false"])
     replay = _filled(cfg)
     a, b = replay.sample(3, 0), replay.sample(5, 1)
-    both = concat_batches(a, b)
+    both = concat_batches([a, b])
     assert both["hidden"] is None
     np.testing.assert_array_equal(both["actions"], np.concatenate([a["actions"], b["actions"]]))
     for key in a["obs"]:

@@ -15,7 +15,7 @@ from sagmcs.train.serial import train_serial, with_episodes
 #: A few seconds of training on the tiny preset: 8 episodes of 10 steps, 16 updates,
 #: evaluations at 8 and 16 updates (the same quick settings as tests/train/test_serial.py).
 QUICK = ["env.episode_length=10", "replay.min_size=20", "learning.batch_size=8",
-         "eval.episodes=2", "eval.interval_updates=8", "learning.updates_per_episode=2"]
+         "eval.episodes=2", "eval.interval_updates=8", "replay.samples_per_insert=1.6"]
 EPISODES = 8
 
 

@@ -20,7 +20,7 @@ import pytest
 from sagmcs.train import checkpoint as ckpt
 
 QUICK = ["env.episode_length=10", "replay.min_size=20", "learning.batch_size=8",
-         "eval.episodes=2", "eval.interval_updates=40", "learning.updates_per_episode=2"]
+         "eval.episodes=2", "eval.interval_updates=40", "replay.samples_per_insert=1.6"]
 RAY = Path(sys.executable).with_name("ray")
 #: Ray's warning when an actor with max_restarts > 0 gets object-store (e.g. actor handle)
 #: constructor arguments: "Actor '…' has constructor arguments in the object store and

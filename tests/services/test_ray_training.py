@@ -23,11 +23,12 @@ from sagmcs.train.serial import evaluate_network  # noqa: E402
 from services.api import evaluator_pb2 as pb  # noqa: E402
 from services.api import evaluator_pb2_grpc as pb_grpc  # noqa: E402
 from services.launcher import train_distributed  # noqa: E402
-from services.learner import concat_batches, split  # noqa: E402
+from sagmcs.replay import concat_batches  # noqa: E402
+from services.learner import split  # noqa: E402
 from services.replay_shard import RateLimiter, ReplayShard  # noqa: E402
 
 QUICK = ["env.episode_length=10", "replay.min_size=20", "learning.batch_size=8",
-         "eval.episodes=2", "eval.interval_updates=40", "learning.updates_per_episode=2"]
+         "eval.episodes=2", "eval.interval_updates=40", "replay.samples_per_insert=1.6"]
 
 
 def quick_cfg(*extra):

@@ -19,7 +19,7 @@ from sagmcs.train.rundir import RunDirError
 from sagmcs.train.serial import evaluate_network, train_serial, with_episodes
 
 QUICK = ["env.episode_length=10", "replay.min_size=20", "learning.batch_size=8",
-         "eval.episodes=2", "eval.interval_updates=8", "learning.updates_per_episode=2"]
+         "eval.episodes=2", "eval.interval_updates=8", "replay.samples_per_insert=1.6"]
 
 
 def quick_cfg(*extra, episodes=4):
@@ -310,3 +310,16 @@ def test_an_interrupted_and_resumed_run_ends_as_an_uninterrupted_one(tmp_path, k
         return [{k: v for k, v in r.items() if k != "time"} for r in rows]
 
     assert evaluations(tmp_path / "parts") == evaluations(tmp_path / "whole")
+
+
+@pytest.mark.parametrize("spi", [0.5, 1.6, 4.0])
+def test_serial_trainer_obeys_the_replay_ratio(tmp_path, spi):
+    """replay.samples_per_insert is the one replay-ratio knob: the serial trainer samples that many
+    transitions per stored env step (fractional updates carried over between acting batches)."""
+    cfg = quick_cfg(f"replay.samples_per_insert={spi}", episodes=16)
+    result = train_serial(cfg, tmp_path / "run")
+    c = result.counters
+    sampled = c.updates * cfg.learning.batch_size
+    # learning starts once the first batch is stored (replay.min_size = 20 = one acting batch)
+    assert sampled / c.env_steps == pytest.approx(spi, abs=cfg.learning.batch_size / c.env_steps)
+    assert c.updates == int(spi * c.env_steps / cfg.learning.batch_size + 1e-9)
