@@ -315,6 +315,34 @@ class TlsConfig:
                                            require_client_auth=ca is not None)
 
 
+def add_security_args(parser) -> None:
+    """--token (default $SAGMCS_TOKEN), --tls-cert and --tls-key for a command that serves the API
+    (``sagmcs serve``, ``sagmcs train``); read them back with :func:`security_from_args`."""
+    import os
+    parser.add_argument("--token", default=os.environ.get("SAGMCS_TOKEN") or None,
+                        help="require this bearer token on the gRPC API (default $SAGMCS_TOKEN)")
+    parser.add_argument("--tls-cert", metavar="PEM", help="serve the gRPC API over TLS with this "
+                        "certificate chain (with --tls-key)")
+    parser.add_argument("--tls-key", metavar="PEM", help="private key of --tls-cert")
+
+
+def security_from_args(args) -> tuple[str | None, TlsConfig | None]:
+    """(token, TLS config or None) from :func:`add_security_args`' flags; ValueError with one line
+    for a half-given pair, an empty token or a file that cannot be read."""
+    if args.token is not None and not args.token.strip():
+        raise ValueError("--token: must not be empty")
+    if (args.tls_cert is None) != (args.tls_key is None):
+        raise ValueError("--tls-cert and --tls-key: give both or neither")
+    if args.tls_cert is None:
+        return args.token, None
+    for flag, path in (("--tls-cert", args.tls_cert), ("--tls-key", args.tls_key)):
+        try:
+            Path(path).read_bytes()
+        except OSError as exc:
+            raise ValueError(f"{flag}: cannot read {path} ({exc.strerror or exc})") from None
+    return args.token, TlsConfig(args.tls_cert, args.tls_key)
+
+
 def _is_loopback(host: str) -> bool:
     if host == "localhost":
         return True
@@ -371,4 +399,4 @@ def serve(source: EvaluationSource, host: str = "127.0.0.1", port: int = 0,
 
 
 __all__ = ["EvaluationSource", "RunDirSource", "EvaluatorServicer", "BearerTokenInterceptor",
-           "TlsConfig", "NotReady", "serve", "SERVICE_NAME", "METRIC_NAMES", "DIAGNOSTIC_NAMES"]
+           "TlsConfig", "NotReady", "serve", "add_security_args", "security_from_args", "SERVICE_NAME", "METRIC_NAMES", "DIAGNOSTIC_NAMES"]

@@ -76,13 +76,15 @@ def train_distributed(cfg: Config, run_dir: str | Path, num_actors: int | None =
                       checkpoint_every_s: float = 120.0, publish_every: int | None = None,
                       updates_per_call: int | None = None, metrics_port: int | None = None,
                       metrics_host: str | None = None,
-                      grpc_port: int | None = None) -> DistributedResult:
+                      grpc_port: int | None = None, grpc_token: str | None = None,
+                      grpc_tls=None) -> DistributedResult:
     """Trains until ``episodes`` (default ``learning.episodes``) are played or for ``duration``
     seconds. ``metrics_port`` (0: a free port) serves Prometheus metrics from the driver on
     ``metrics_host`` (default ``services.bind_host``) while training runs; the row passed to
     ``on_progress`` then carries ``metrics_port``. ``grpc_port`` (0: a free port) serves the
     ``sagmcs.v1.Evaluator`` API from the driver over the live run directory, with every
-    component's state, pid and restarts in the status."""
+    component's state, pid and restarts in the status; ``grpc_token`` (a bearer token) and
+    ``grpc_tls`` (a :class:`services.grpc_server.TlsConfig`) protect it."""
     from services.evaluator import EvaluatorActor
     from services.learner import LearnerActor
     from services.replay_shard import ReplayShard, shard_capacity
@@ -147,7 +149,8 @@ def train_distributed(cfg: Config, run_dir: str | Path, num_actors: int | None =
             source = RunDirSource(run.path, components=lambda: [
                 {"name": c.name, "state": c.state, "pid": c.pid or 0, "restarts": c.restarts}
                 for c in components])
-            server, port = serve(source, host=metrics_host or cfg.services.bind_host, port=grpc_port)
+            server, port = serve(source, host=metrics_host or cfg.services.bind_host, port=grpc_port,
+                                 token=grpc_token, tls=grpc_tls)
             print(f"gRPC API on {metrics_host or cfg.services.bind_host}:{port}", file=sys.stderr)
             if on_progress is not None:
                 report = on_progress
@@ -410,6 +413,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "(0: a free one) at services.bind_host while training")
     p.add_argument("--grpc-port", type=port, help="serve the gRPC query API on this port "
                    "(0: a free one) at services.bind_host while training")
+    from services.grpc_server import add_security_args
+    add_security_args(p)
     p.add_argument("--json", action="store_true")
     return p
 
@@ -425,6 +430,8 @@ def main(argv: list[str] | None = None) -> int:
         if extra:
             args.set = (args.set or []) + extra
         cfg = config_from_args(args)
+        from services.grpc_server import security_from_args
+        token, tls = security_from_args(args)
         run_dir = Path(args.run_dir or f"runs/{cfg.preset}-{time.strftime('%Y%m%d-%H%M%S')}")
 
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -448,7 +455,8 @@ def main(argv: list[str] | None = None) -> int:
                 result = train_distributed(cfg, run_dir, args.num_actors, args.num_shards,
                                            args.episodes, args.duration, args.address, args.resume,
                                            on_progress, metrics_port=args.metrics_port,
-                                           grpc_port=args.grpc_port)
+                                           grpc_port=args.grpc_port, grpc_token=token,
+                                           grpc_tls=tls)
             except BaseException:
                 if not progress.tasks[0].completed:
                     progress.live.transient = True   # failed at start-up: the error line, no bar

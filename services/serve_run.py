@@ -12,7 +12,7 @@ import signal
 import sys
 import threading
 
-from services.grpc_server import serve
+from services.grpc_server import add_security_args, security_from_args, serve
 from services.run_source import RunDirSource
 from services.metrics import MetricsExporter
 
@@ -35,11 +35,15 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--host", default="127.0.0.1", help="interface to bind (default loopback)")
     parser.add_argument("--grpc-port", type=port, default=50051)
     parser.add_argument("--metrics-port", type=port, default=9100)
-    parser.add_argument("--token", default=os.environ.get("SAGMCS_TOKEN"),
-                        help="require this bearer token (default $SAGMCS_TOKEN)")
+    add_security_args(parser)
     parser.add_argument("--refresh", type=positive_float, default=2.0,
                         help="seconds between metric updates")
     args = parser.parse_args(argv)
+    try:
+        token, tls = security_from_args(args)
+    except ValueError as exc:
+        print(f"sagmcs serve: error: {exc}", file=sys.stderr)
+        return 2
     if not os.path.isfile(os.path.join(args.run_dir, "config.json")):
         print(f"sagmcs serve: error: --run-dir: {args.run_dir} holds no run (no config.json)",
               file=sys.stderr)
@@ -47,7 +51,7 @@ def main(argv: list[str]) -> int:
     source = RunDirSource(args.run_dir)
     exporter = MetricsExporter()
     try:
-        server, grpc_port = serve(source, host=args.host, port=args.grpc_port, token=args.token)
+        server, grpc_port = serve(source, host=args.host, port=args.grpc_port, token=token, tls=tls)
         metrics_port = exporter.start_http(host=args.host, port=args.metrics_port)
     except OSError as exc:
         print(f"sagmcs serve: error: cannot bind: {exc}", file=sys.stderr)

@@ -84,7 +84,12 @@ def test_render_checkpoint(trained, tmp_path):
     (("evaluate", "--checkpoint", "/nonexistent/ckpt.pt"), "no such file"),
     (("evaluate",), "--checkpoint"),
     (("evaluate", "--policy", "random", "--preset", "tiny", "--dropout", "0,2"), "--dropout"),
-    (("train", "--preset", "tiny"), "--serial"),   # python -m sagmcs has no Ray layer
+    (("train", "--preset", "tiny", "--set", "learning.gamma=3"), "learning.gamma"),   # Ray path
+    (("train", "--preset", "tiny", "--tls-cert", "c.pem"), "--tls-cert and --tls-key"),
+    (("train", "--preset", "tiny", "--tls-cert", "/nonexistent", "--tls-key", "/nonexistent"),
+     "--tls-cert: cannot read"),
+    (("train", "--preset", "tiny", "--token", " "), "--token: must not be empty"),
+    (("serve", "--run-dir", ".", "--tls-key", "k.pem"), "--tls-cert and --tls-key"),
     (("train", "--serial", "--preset", "tiny", "--set", "learning.gamma=3"), "learning.gamma"),
     (("train", "--serial", "--preset", "tiny", "--set", "env.num_uavs=.inf"), "env.num_uavs"),
     (("train", "--serial", "--preset", "tiny", "--set", "env.num_uavs=.nan"), "env.num_uavs"),
@@ -94,6 +99,14 @@ def test_render_checkpoint(trained, tmp_path):
 def test_bad_input_exits_2(args, needle):
     proc = run(*args, rc=2)
     assert needle in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("args, needle", [
+    (("train", "--help"), "Ray"), (("query", "--help"), "gRPC"), (("serve", "--help"), "--run-dir"),
+    (("train", "--serial", "--help"), "--serial")])
+def test_python_m_sagmcs_is_the_console_script(args, needle):
+    """``python -m sagmcs`` has the service commands too: train without --serial runs on Ray."""
+    assert needle in run(*args).stdout
 
 
 def test_truncated_checkpoint_and_other_model_refused(trained, tmp_path):

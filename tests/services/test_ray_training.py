@@ -94,7 +94,7 @@ def cluster():
 @pytest.fixture(scope="module")
 def first_run(cluster, tmp_path_factory):
     path = tmp_path_factory.mktemp("ray") / "run"
-    rows, scraped, statuses = [], [], []
+    rows, scraped, statuses, refusals = [], [], [], []
 
     def on_progress(row):
         rows.append(row)
@@ -105,11 +105,27 @@ def first_run(cluster, tmp_path_factory):
         if not statuses and row.get("updates", 0) > 0 and row.get("grpc_port"):
             with grpc.insecure_channel(f"127.0.0.1:{row['grpc_port']}") as channel:
                 stub = pb_grpc.EvaluatorStub(channel)
-                statuses.append(stub.GetStatus(pb.GetStatusRequest(), timeout=10))
+                statuses.append(stub.GetStatus(pb.GetStatusRequest(), timeout=10,
+                                               metadata=(("authorization", f"Bearer {TOKEN}"),)))
+                try:
+                    stub.GetStatus(pb.GetStatusRequest(), timeout=10)
+                except grpc.RpcError as exc:
+                    refusals.append(exc.code())
+                else:
+                    refusals.append(None)
 
     result = train_distributed(quick_cfg(), path, num_actors=2, num_shards=2, episodes=24,
-                               on_progress=on_progress, metrics_port=0, grpc_port=0)
-    return path, result, rows, scraped, statuses
+                               on_progress=on_progress, metrics_port=0, grpc_port=0,
+                               grpc_token=TOKEN)
+    return path, result, rows, scraped, statuses, refusals
+
+
+TOKEN = "a-bearer-token-for-the-run"
+
+
+def test_the_runs_grpc_api_requires_its_token(first_run):
+    *_, statuses, refusals = first_run
+    assert statuses and refusals == [grpc.StatusCode.UNAUTHENTICATED]
 
 
 def test_training_makes_progress(first_run):
@@ -142,7 +158,7 @@ def test_training_makes_progress(first_run):
 
 
 def test_metrics_endpoint_is_scraped_during_training(first_run):
-    *_, scraped, _ = first_run
+    *_, scraped, _, _ = first_run
     assert scraped, "no progress row after the first update"
     text = scraped[0]
     for name in ("sagmcs_env_steps_total", "sagmcs_learner_updates_total", "sagmcs_learner_alpha",
@@ -153,7 +169,7 @@ def test_metrics_endpoint_is_scraped_during_training(first_run):
 
 
 def test_grpc_status_during_training_lists_components(first_run):
-    *_, statuses = first_run
+    *_, statuses, _ = first_run
     assert statuses, "no progress row with a gRPC port after the first update"
     status = statuses[0]
     assert status.counters.updates > 0
