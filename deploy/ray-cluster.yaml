@@ -12,7 +12,8 @@
 # and the evaluator are scheduled across the head and the workers. Its metrics (9100) and gRPC
 # (50051) endpoints bind 127.0.0.1 on the head: reach them with
 #   ray attach deploy/ray-cluster.yaml -p 9100 -p 50051     # port-forwards them to this machine
-# or add `--set services.bind_host=0.0.0.0` to expose them on the head's network interface.
+# or add `--set services.bind_host=0.0.0.0 --token T` to expose them on the head's network
+# interface (a gRPC API off loopback is refused without a bearer token).
 
 cluster_name: sagmcs
 

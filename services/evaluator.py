@@ -9,6 +9,7 @@ from typing import Any
 import ray
 
 from sagmcs.env.metrics import summarize
+from sagmcs.train.checkpoint import save_policy
 from sagmcs.train.serial import evaluate_network
 from services.rollout import fetch_weights
 
@@ -36,6 +37,15 @@ class EvaluatorActor:
         results = evaluate_network(self.cfg, self.weights, self.alpha, int(episodes), int(seed),
                                    dropout=dropout)
         return {"weights_version": self.version, "summary": summarize(results), "pid": os.getpid()}
+
+    def save_policy(self, path: str, card: dict[str, Any]) -> int:
+        """Writes the weights of the last evaluation as a weights-only policy file at ``path`` (the
+        run's best.pt); returns their version."""
+        if self.weights is None:
+            raise ValueError("save_policy: nothing evaluated yet")
+        save_policy(path, self.cfg, self.weights, self.alpha,
+                    {**card, "weights_version": self.version})
+        return self.version
 
 
 __all__ = ["EvaluatorActor"]

@@ -324,13 +324,19 @@ def add_security_args(parser) -> None:
     parser.add_argument("--tls-cert", metavar="PEM", help="serve the gRPC API over TLS with this "
                         "certificate chain (with --tls-key)")
     parser.add_argument("--tls-key", metavar="PEM", help="private key of --tls-cert")
+    parser.add_argument("--insecure", action="store_true", help="allow a non-loopback gRPC bind "
+                        "without --token (refused otherwise)")
 
 
-def security_from_args(args) -> tuple[str | None, TlsConfig | None]:
-    """(token, TLS config or None) from :func:`add_security_args`' flags; ValueError with one line
-    for a half-given pair, an empty token or a file that cannot be read."""
+def security_from_args(args, host: str) -> tuple[str | None, TlsConfig | None]:
+    """(token, TLS config or None) from :func:`add_security_args`' flags for an API bound on
+    ``host``; ValueError with one line for a half-given pair, an empty token, a file that cannot be
+    read, or a non-loopback ``host`` without a token (unless --insecure)."""
     if args.token is not None and not args.token.strip():
         raise ValueError("--token: must not be empty")
+    if not _is_loopback(host) and args.token is None and not args.insecure:
+        raise ValueError(f"the gRPC API would listen on {host} without a bearer token: give "
+                         f"--token (or $SAGMCS_TOKEN), or --insecure to allow it")
     if (args.tls_cert is None) != (args.tls_key is None):
         raise ValueError("--tls-cert and --tls-key: give both or neither")
     if args.tls_cert is None:

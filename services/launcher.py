@@ -52,6 +52,9 @@ def start_ray(address: str | None = None, num_cpus: int | None = None) -> bool:
     # checkpoint before shutting the cluster down.
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.getsignal(signal.SIGINT) if main_thread else None
+    # ray.init replaces the driver's SIGTERM handler by sys.exit; the caller's one (the CLI's
+    # stop-like-Ctrl-C handler) is put back so that SIGTERM also ends in a final checkpoint
+    previous_term = signal.getsignal(signal.SIGTERM) if main_thread else None
     if main_thread:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
@@ -65,6 +68,8 @@ def start_ray(address: str | None = None, num_cpus: int | None = None) -> bool:
     finally:
         if main_thread:
             signal.signal(signal.SIGINT, previous)
+            if previous_term is not None:
+                signal.signal(signal.SIGTERM, previous_term)
     return True
 
 
@@ -228,10 +233,6 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
     def submit(kind: str, c: Component, ref) -> None:
         inflight[ref] = (kind, c, 0)
 
-    def rewire(shard_recreated: bool) -> None:
-        if shard_recreated:
-            learner.handle.set_shards.remote([s.handle for s in shards])
-
     def evaluation_record(result: dict[str, Any]) -> dict[str, Any]:
         version = int(result["weights_version"])
         record = {"step": counters.env_steps, "episode": counters.episodes, "updates": version,
@@ -239,6 +240,13 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
         counters.evaluations += 1
         run.append_evaluation(record)
         history.append(record)
+        if record["cfe"]["mean"] >= max(h["cfe"]["mean"] for h in history):
+            try:   # best.pt: exactly the weights this evaluation saw, as a weights-only policy
+                ray.get(evaluator.handle.save_policy.remote(
+                    str(run.checkpoints / "best.pt"), {"counters": dict(vars(counters)),
+                                                       "evaluation": record}), timeout=120)
+            except (*ACTOR_ERRORS, ray.exceptions.RayTaskError):
+                pass      # the evaluator died or was re-created: the next best one writes it
         return record
 
     def save(name: str = "latest.pt") -> None:
@@ -266,12 +274,10 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
                     recreated = comp.failed(exc)
                     if kind == "run" and not acting_done():
                         submit_run(comp)
-                    elif kind == "train":
-                        if recreated:
-                            rewire(False)
+                    elif kind == "train":      # a re-created learner was made with the shards
                         submit("train", comp, comp.handle.train.remote(updates_per_call))
-                    elif kind == "stats" and recreated:
-                        rewire(True)
+                    elif kind == "stats" and recreated:     # the learner needs the new shard
+                        learner.handle.set_shards.remote([s.handle for s in shards])
                     continue
                 if kind == "run":
                     comp.seen(out["pid"])
@@ -363,19 +369,19 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
     except TaskFailed as failed:
         stop_after_failure(failed, learner, counters, save)
     # ---------------------------------------------------------------- final publish, checkpoint, eval
-    for attempt in range(2):          # a learner that died at the very end is re-created once
+    for _ in range(2):                # a learner that died at the very end is re-created once
         try:
             counters.weights_version = ray.get(learner.handle.publish.remote(), timeout=120)
             save()
             break
         except ACTOR_ERRORS as exc:
-            while not learner.failed(exc):
-                pass
+            if not learner.failed(exc):    # the learner has no Ray restarts: make a new one
+                learner.recreate()
     final = None
     if not interrupted:
         if not history or history[-1]["updates"] != counters.updates:
             out = None
-            for attempt in range(2):
+            for _ in range(2):
                 try:
                     out = ray.get(evaluator.handle.evaluate.remote(store, cfg.eval.episodes,
                                                                    cfg.eval.seed))
@@ -386,7 +392,10 @@ def _drive(cfg, run, duration, resume, on_progress, checkpoint_every_s, updates_
                 evaluation_record(out)
         if history:
             final = {k: history[-1][k] for k in METRIC_NAMES + DIAGNOSTIC_NAMES if k in history[-1]}
-        save()
+        try:
+            save()             # again, with the final evaluation counted
+        except ACTOR_ERRORS:
+            pass               # the learner died after the final checkpoint above: that one stays
     comps = [c.row() for c in (learner, *shards, *actors, evaluator)]
     return DistributedResult(counters=counters, final=final, history=history,
                              interrupted=interrupted, restarts=restarts(), components=comps)
@@ -420,7 +429,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from sagmcs.cli.common import UsageError, config_from_args, console
+    from sagmcs.cli.common import UsageError, config_from_args, console, stop_on_signals
     from sagmcs.cli.train_commands import report_training
     from sagmcs.config import ConfigError
 
@@ -431,7 +440,8 @@ def main(argv: list[str] | None = None) -> int:
             args.set = (args.set or []) + extra
         cfg = config_from_args(args)
         from services.grpc_server import security_from_args
-        token, tls = security_from_args(args)
+        token, tls = security_from_args(args, cfg.services.bind_host if args.grpc_port is not None
+                                        else "127.0.0.1")     # no API served: nothing to guard
         run_dir = Path(args.run_dir or f"runs/{cfg.preset}-{time.strftime('%Y%m%d-%H%M%S')}")
 
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -452,11 +462,12 @@ def main(argv: list[str] | None = None) -> int:
                     f"restarts {row['restarts']['total']}"))
 
             try:
-                result = train_distributed(cfg, run_dir, args.num_actors, args.num_shards,
-                                           args.episodes, args.duration, args.address, args.resume,
-                                           on_progress, metrics_port=args.metrics_port,
-                                           grpc_port=args.grpc_port, grpc_token=token,
-                                           grpc_tls=tls)
+                with stop_on_signals() as stopped:
+                    result = train_distributed(
+                        cfg, run_dir, args.num_actors, args.num_shards, args.episodes,
+                        args.duration, args.address, args.resume, on_progress,
+                        metrics_port=args.metrics_port, grpc_port=args.grpc_port,
+                        grpc_token=token, grpc_tls=tls)
             except BaseException:
                 if not progress.tasks[0].completed:
                     progress.live.transient = True   # failed at start-up: the error line, no bar
@@ -467,9 +478,10 @@ def main(argv: list[str] | None = None) -> int:
     except TrainingFailed as exc:
         print(f"sagmcs train: error: {exc}; run directory {run_dir}", file=sys.stderr)
         return 1
-    return report_training(with_episodes(cfg, args.episodes), result, run_dir, args.json,
+    code = report_training(with_episodes(cfg, args.episodes), result, run_dir, args.json,
                            extra={"restarts": result.restarts, "components": result.components},
                            footer=f"  (restarts: {result.restarts['total']})")
+    return 128 + stopped["signal"] if result.interrupted and stopped["signal"] else code
 
 
 __all__ = ["train_distributed", "DistributedResult", "TrainingFailed", "start_ray", "main",

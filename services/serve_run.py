@@ -40,7 +40,7 @@ def main(argv: list[str]) -> int:
                         help="seconds between metric updates")
     args = parser.parse_args(argv)
     try:
-        token, tls = security_from_args(args)
+        token, tls = security_from_args(args, args.host)
     except ValueError as exc:
         print(f"sagmcs serve: error: {exc}", file=sys.stderr)
         return 2

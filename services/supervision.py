@@ -60,15 +60,19 @@ class Component:
         died = isinstance(exc, ray.exceptions.ActorDiedError) and \
             not isinstance(exc, ray.exceptions.ActorUnavailableError)
         if (died and self.failures >= 2) or self.failures >= MAX_FAILURES:
-            try:
-                ray.kill(self.handle, no_restart=True)
-            except Exception:
-                pass
-            self.handle = self.make()
-            self.failures = 0
-            self.recreated += 1
+            self.recreate()
             return True
         return False
+
+    def recreate(self) -> None:
+        """Kills the actor (if Ray has not) and makes a new one under a new handle."""
+        try:
+            ray.kill(self.handle, no_restart=True)
+        except Exception:
+            pass
+        self.handle = self.make()
+        self.failures = 0
+        self.recreated += 1
 
     def row(self) -> dict[str, Any]:
         return {"name": self.name, "state": self.state, "pid": self.pid or 0,

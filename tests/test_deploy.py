@@ -240,6 +240,10 @@ def test_kuberay_rayjob():
     # The --set overrides are real config fields, and they expose the endpoints to the Service.
     cfg = load_config(_option(argv, "--preset"), _option(argv, "--set", many=True))
     assert cfg.services.bind_host == "0.0.0.0"
+    # … so the API needs a bearer token: the driver on the head reads $SAGMCS_TOKEN from a secret
+    head_env = {e["name"]: e for e in
+                job["spec"]["rayClusterSpec"]["headGroupSpec"]["template"]["spec"]["containers"][0]["env"]}
+    assert "secretKeyRef" in head_env["SAGMCS_TOKEN"]["valueFrom"]
 
     spec = job["spec"]["rayClusterSpec"]
     _check_cluster_spec(spec, "RayJob")

@@ -2,12 +2,14 @@
 # the training service's endpoints. Submit training to it with
 #   kubectl exec -it <head pod> -- sagmcs train --address auto --preset small \
 #       --run-dir /data/runs/small --metrics-port 9100 --grpc-port 50051 \
-#       --set services.bind_host=0.0.0.0
+#       --set services.bind_host=0.0.0.0    # the token: $SAGMCS_TOKEN
 # or use rayjob.yaml, which creates a cluster like this one per job. See deploy/README.md.
 #
 # Prerequisites: the KubeRay operator (>= 1.1, apiVersion ray.io/v1), the image loaded into the
 # cluster (kind load docker-image sagmcs:latest), the Ray token secret
 #   kubectl create secret generic sagmcs-ray-token --from-literal=token="$(openssl rand -hex 32)"
+# and the gRPC API's bearer token secret
+#   kubectl create secret generic sagmcs-api-token --from-literal=token="$(openssl rand -hex 32)"
 # and the claim at the end of this file.
 apiVersion: ray.io/v1
 kind: RayCluster
@@ -45,6 +47,9 @@ spec:
               - name: RAY_AUTH_TOKEN
                 valueFrom:
                   secretKeyRef: {name: sagmcs-ray-token, key: token}
+              - name: SAGMCS_TOKEN        # the bearer token of the gRPC API (sagmcs train/serve)
+                valueFrom:
+                  secretKeyRef: {name: sagmcs-api-token, key: token}
             ports:
               - {name: gcs-server, containerPort: 6379}
               - {name: dashboard, containerPort: 8265}

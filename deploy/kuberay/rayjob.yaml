@@ -3,12 +3,15 @@
 # deletes the cluster when the job ends. The run directory stays on the sagmcs-data claim.
 #
 #   kubectl create secret generic sagmcs-ray-token --from-literal=token="$(openssl rand -hex 32)"
+#   kubectl create secret generic sagmcs-api-token --from-literal=token="$(openssl rand -hex 32)"
 #   kubectl apply -f deploy/kuberay/rayjob.yaml
 #   kubectl logs -f job/sagmcs-train                      # the submitter: the trainer's output
 #   kubectl port-forward svc/sagmcs-train 9100 50051     # metrics and gRPC while it runs
 #
 # --set services.bind_host=0.0.0.0 makes the endpoints listen on the pod's interface so the
-# Service below reaches them (the default is loopback only).
+# Service below reaches them (the default is loopback only). A non-loopback gRPC API needs a
+# bearer token: the driver reads $SAGMCS_TOKEN (from the sagmcs-api-token secret on the head);
+# clients pass it with `sagmcs query … --token`.
 apiVersion: ray.io/v1
 kind: RayJob
 metadata:
@@ -68,6 +71,9 @@ spec:
                 - name: RAY_AUTH_TOKEN
                   valueFrom:
                     secretKeyRef: {name: sagmcs-ray-token, key: token}
+                - name: SAGMCS_TOKEN      # the bearer token of the gRPC API (sagmcs train/serve)
+                  valueFrom:
+                    secretKeyRef: {name: sagmcs-api-token, key: token}
               ports:
                 - {name: gcs-server, containerPort: 6379}
                 - {name: dashboard, containerPort: 8265}

@@ -65,10 +65,16 @@ def export_policy(source: str | Path, out: str | Path, card: dict[str, Any] | No
     cfg, payload = load_checkpoint(source)
     learner = payload["learner"]
     alpha = learner.get("alpha", cfg.learning.alpha_init)
+    return save_policy(out, cfg, learner["model"], float(alpha),
+                       {"counters": dict(payload.get("counters", {})), **(card or {})})
+
+
+def save_policy(out: str | Path, cfg: Config, model_state: dict[str, torch.Tensor], alpha: float,
+                card: dict[str, Any] | None = None) -> Path:
+    """Write a weights-only policy file (the format of :func:`export_policy`), atomically."""
     policy = {"format": POLICY_FORMAT, "config": cfg.to_dict(),
-              "model": {k: v.detach().clone().contiguous() for k, v in learner["model"].items()},
-              "alpha": torch.as_tensor(float(alpha)),
-              "card": {"counters": dict(payload.get("counters", {})), **(card or {})}}
+              "model": {k: v.detach().clone().contiguous() for k, v in model_state.items()},
+              "alpha": torch.as_tensor(float(alpha)), "card": dict(card or {})}
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write(out, lambda f: torch.save(policy, f))

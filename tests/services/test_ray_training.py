@@ -43,10 +43,14 @@ def test_cli_routes_train_to_the_launcher():
         assert flag in proc.stdout
 
 
-def test_ctrl_c_writes_a_final_checkpoint(tmp_path):
-    """SIGINT to the whole process group, as a terminal's Ctrl-C: the driver alone handles it
-    (the local cluster's daemons ignore it), writes the checkpoint and shuts Ray down. Runs before
-    the module's cluster starts, so this process starts its own."""
+@pytest.mark.parametrize("signum, group", [(signal.SIGINT, True), (signal.SIGTERM, False)],
+                         ids=["ctrl-c", "sigterm"])
+def test_stop_signals_write_a_final_checkpoint(tmp_path, signum, group):
+    """SIGINT to the whole process group, as a terminal's Ctrl-C (the driver alone handles it: the
+    local cluster's daemons ignore it), or SIGTERM to the driver, as Kubernetes, ``ray job stop``
+    and systemd send: either way the driver writes the final checkpoint, shuts Ray down and exits
+    with 128 + the signal. Runs before the module's cluster starts, so this process starts its
+    own."""
     run = tmp_path / "run"
     args = [a for kv in QUICK for a in ("--set", kv)]
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
@@ -67,13 +71,17 @@ def test_ctrl_c_writes_a_final_checkpoint(tmp_path):
             time.sleep(0.5)
         assert proc.poll() is None, proc.communicate()[1][-2000:]
         assert training.is_file() and training.read_text().count("\n") >= 4, "no training rows"
-        os.killpg(proc.pid, signal.SIGINT)
+        if group:
+            os.killpg(proc.pid, signum)
+        else:
+            os.kill(proc.pid, signum)
         out, err = proc.communicate(timeout=180)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-    assert proc.returncode == 130, err[-2000:]
+    assert proc.returncode == 128 + signum, err[-2000:]
+    assert "Traceback" not in err, err[-2000:]
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["interrupted"] is True and summary["counters"]["episodes"] >= 8
     _, payload = ckpt.load_checkpoint(run / "checkpoints" / "latest.pt")
@@ -149,6 +157,21 @@ def test_training_makes_progress(first_run):
                                        cfg.eval.episodes, cfg.eval.seed))
     for k in result.final:
         assert again[k] == pytest.approx(result.final[k]), k
+
+
+def test_distributed_best_pt_holds_the_best_evaluated_weights(first_run):
+    """best.pt of a distributed run is a weights-only policy of exactly the weights of its best
+    evaluation: evaluating it again gives that evaluation's CFE."""
+    path, result, *_ = first_run
+    evals = [json.loads(x) for x in (path / "evaluations.jsonl").read_text().splitlines()]
+    best = max(evals, key=lambda e: e["cfe"]["mean"])
+    cfg, payload = ckpt.load_checkpoint(path / "checkpoints" / "best.pt")
+    assert payload["format"] == ckpt.POLICY_FORMAT
+    assert payload["card"]["weights_version"] == best["weights_version"]
+    again = summarize(evaluate_network(cfg, payload["learner"]["model"],
+                                       float(payload["learner"]["alpha"]),
+                                       cfg.eval.episodes, cfg.eval.seed))
+    assert again["cfe"] == pytest.approx(best["cfe"])
     assert (path / "training.jsonl").read_text().count("\n") >= 2
     _, payload = ckpt.load_checkpoint(path / "checkpoints" / "latest.pt", expect=quick_cfg())
     assert payload["counters"] == vars(c)
