@@ -1,11 +1,13 @@
-"""``python -m sagmcs`` is the ``sagmcs`` console script: the same commands, service ones included
-(``services.cli`` imports Ray and gRPC only for the commands that need them)."""
+"""``python -m sagmcs`` runs the installed ``sagmcs`` console script (the project's entry point,
+service commands included), or the simulator's own CLI where the project is not installed."""
 
 import sys
+from importlib.metadata import entry_points
 
-try:
-    from services.cli import main
-except ImportError:        # the simulator package alone, without the services package
+scripts = entry_points(group="console_scripts", name="sagmcs")
+if scripts:
+    main = next(iter(scripts)).load()
+else:
     from sagmcs.cli import main
 
 sys.exit(main())

@@ -41,9 +41,10 @@ class _Rows:
         out = {"env_steps": last["env_steps"], "updates": last["updates"], "seconds": seconds,
                "window_s": window, "env_steps_per_s": (last["env_steps"] - mid["env_steps"]) / window,
                "updates_per_s": updates / window}
-        if "learner_update_s" in last and updates > 0:      # the Ray learner's own timing
-            out["learner_ms_per_update"] = 1e3 * (last["learner_update_s"] - mid["learner_update_s"]) / updates
-            out["learner_busy"] = (last["learner_update_s"] - mid["learner_update_s"]) / window
+        if "learner_update_s" in last:      # the Ray learner's own timing (None: no update then)
+            busy = last["learner_update_s"] - mid["learner_update_s"]
+            out["learner_ms_per_update"] = 1e3 * busy / updates if updates > 0 else None
+            out["learner_busy"] = busy / window
         return out
 
 
@@ -116,7 +117,7 @@ def main(argv: list[str]) -> int:
         table.add_column(col, justify="right")
     for r in report["runs"]:
         learner = (f"{r['learner_ms_per_update']:.0f} ({r['learner_busy']:.0%})"
-                   if "learner_ms_per_update" in r else "–")
+                   if r.get("learner_ms_per_update") is not None else "–")
         table.add_row(r["mode"], f"{r['env_steps_per_s']:,.0f}", f"{r['updates_per_s']:.1f}",
                       f"{r['speedup_vs_serial']:.2f}", learner, f"{r['seconds']:.0f}")
     console().print(table)

@@ -156,3 +156,26 @@ def test_exponent_notation_without_a_dot_is_a_number():
         load_config("tiny", ["learning.episodes=25e-1"])
     with pytest.raises(ConfigError, match="model.kind"):
         load_config("tiny", ["model.kind=1e3"])
+
+
+def test_stored_configs_with_updates_per_episode_get_the_same_replay_ratio():
+    """Configs stored before replay.samples_per_insert was the one replay-ratio knob still load,
+    with the ratio their serial trainer obeyed: updates × batch / T."""
+    from sagmcs.config import config_from_dict
+    old = preset("small").to_dict()
+    old["learning"]["updates_per_episode"] = 10
+    old["replay"]["samples_per_insert"] = 10.0          # ignored then by the serial trainer
+    cfg = config_from_dict(old, stored=True)
+    assert cfg.replay.samples_per_insert == pytest.approx(10 * 64 / 100)
+    assert cfg.updates_per_episode == pytest.approx(10)
+
+
+def test_stored_configs_take_schema_defaults_for_fields_added_since():
+    """A checkpoint's config lacks options added later: they take the schema default (off), not a
+    preset's later choice (small turned model.station_features on after such checkpoints)."""
+    from sagmcs.config import config_from_dict
+    old = preset("small").to_dict()
+    del old["model"]["station_features"]
+    assert config_from_dict(old, stored=True).model.station_features is False
+    assert config_from_dict(old).model.station_features is True
+    assert config_from_dict(preset("small").to_dict(), stored=True) == preset("small")

@@ -55,16 +55,33 @@ def _from_file(path: Path) -> Config:
     return config_from_dict(data)
 
 
-def config_from_dict(data: Mapping[str, Any]) -> Config:
+def config_from_dict(data: Mapping[str, Any], stored: bool = False) -> Config:
     """A Config from a (possibly partial) mapping such as ``Config.to_dict()`` or a parsed file:
-    the named preset (default paper) with the mapping's fields merged over it."""
+    the named preset (default paper) with the mapping's fields merged over it.
+
+    ``stored=True`` is for a complete config written by an earlier version (a checkpoint's): its
+    fields are merged over the schema defaults instead, so a field added since then takes its
+    default (every new option is off by default) rather than a preset's later choice."""
     data = dict(data)
     data.pop("config_hash", None)
-    if isinstance(data.get("learning"), Mapping) and "updates_per_episode" in data["learning"]:
-        # configs stored before replay.samples_per_insert became the one replay-ratio knob
-        data["learning"] = {k: v for k, v in data["learning"].items() if k != "updates_per_episode"}
     name = str(data.pop("preset", "paper"))
-    return replace(_merge(preset(name), data, prefix=""), preset=name)
+    if isinstance(data.get("learning"), Mapping) and "updates_per_episode" in data["learning"]:
+        data = _replay_ratio_from_updates(data, name)
+    base = Config(preset=name) if stored else preset(name)
+    return replace(_merge(base, data, prefix=""), preset=name)
+
+
+def _replay_ratio_from_updates(data: dict[str, Any], name: str) -> dict[str, Any]:
+    """A config of before replay.samples_per_insert became the one replay-ratio knob: its
+    learning.updates_per_episode (what the serial trainer obeyed) becomes the equivalent
+    samples_per_insert = updates × batch_size / episode_length."""
+    learning = dict(data["learning"])
+    updates = learning.pop("updates_per_episode")
+    base = preset(name) if name in PRESETS else Config()
+    batch = learning.get("batch_size", base.learning.batch_size)
+    length = dict(data.get("env") or {}).get("episode_length", base.env.episode_length)
+    replay = {**dict(data.get("replay") or {}), "samples_per_insert": updates * batch / length}
+    return {**data, "learning": learning, "replay": replay}
 
 
 def _merge(obj: Any, data: Mapping[str, Any], prefix: str) -> Any:

@@ -50,7 +50,7 @@ def load_checkpoint(path: str | Path, expect: Config | None = None) -> tuple[Con
     elif not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"checkpoint: {path} is not a sagmcs checkpoint")
     try:
-        stored = load_config(config_from_dict(payload["config"]))
+        stored = load_config(config_from_dict(payload["config"], stored=True))
     except (ConfigError, TypeError, KeyError) as exc:
         raise CheckpointError(f"checkpoint: {path} holds an invalid config ({exc})") from None
     if expect is not None:

@@ -15,8 +15,11 @@ def test_bench_system_smoke():
     modes = [r["mode"] for r in report["runs"]]
     assert modes == ["serial", "ray, 1 actor", "ray, 2 actors"]
     assert all(r["env_steps"] > 0 and r["env_steps_per_s"] > 0 for r in report["runs"])
-    assert report["samples_per_insert"] == 8 * 8 / 10   # tiny: 8 updates per episode, batch 8, T 10
-    assert all(r["learner_ms_per_update"] > 0 for r in report["runs"][1:] if r["window_s"] > 0)
+    assert report["samples_per_insert"] == 6.4          # tiny's replay.samples_per_insert
+    for r in report["runs"][1:]:
+        if r["window_s"] > 0:      # the Ray learner's timing is reported (None: no update then)
+            assert "learner_ms_per_update" in r and r["learner_busy"] >= 0
+            assert r["learner_ms_per_update"] is None or r["learner_ms_per_update"] > 0
 
 
 def test_bench_system_bad_actor_count_exit_2():
