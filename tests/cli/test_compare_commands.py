@@ -79,7 +79,11 @@ def test_shipped_small_policy_loads_weights_only_and_evaluates():
     path = Path(__file__).resolve().parents[2] / "pretrained" / "small-ms-sdrgn.pt"
     payload = torch.load(path, weights_only=True)
     assert payload["format"] == "sagmcs-policy-v1" and payload["config"]["preset"] == "small"
-    assert path.stat().st_size < 8 * 1024 * 1024 and "does NOT beat" in payload["card"]["status"]
-    out = json.loads(run("evaluate", "--checkpoint", str(path), "--episodes", "2", "--seed", "1",
-                         "--json").stdout)
-    assert out["preset"] == "small" and out["rows"][0]["metrics"]["cfe"]["mean"] > 0.02
+    assert path.stat().st_size < 8 * 1024 * 1024 and "beats the greedy" in payload["card"]["status"]
+    out = json.loads(run("compare", "--checkpoint", str(path), "--policy", "greedy", "--episodes",
+                         "8", "--seed", "7", "--json").stdout)
+    assert out["preset"] == "small"
+    shipped, greedy = (p["metrics"] for p in out["policies"])
+    # what the card claims, on 8 other held-out worlds: more reward and fewer drained UAV-steps
+    assert shipped["reward"]["mean"] > greedy["reward"]["mean"]
+    assert shipped["drained_share"]["mean"] < greedy["drained_share"]["mean"]
