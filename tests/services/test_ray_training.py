@@ -157,6 +157,12 @@ def test_training_makes_progress(first_run):
                                        cfg.eval.episodes, cfg.eval.seed))
     for k in result.final:
         assert again[k] == pytest.approx(result.final[k]), k
+    assert (path / "training.jsonl").read_text().count("\n") >= 2
+    _, payload = ckpt.load_checkpoint(path / "checkpoints" / "latest.pt", expect=quick_cfg())
+    assert payload["counters"] == vars(c)
+    assert result.restarts["total"] == 0
+    names = {comp["name"] for comp in result.components}
+    assert {"learner", "shard-0", "shard-1", "rollout-0", "rollout-1", "evaluator"} <= names
 
 
 def test_distributed_best_pt_holds_the_best_evaluated_weights(first_run):
@@ -172,12 +178,6 @@ def test_distributed_best_pt_holds_the_best_evaluated_weights(first_run):
                                        float(payload["learner"]["alpha"]),
                                        cfg.eval.episodes, cfg.eval.seed))
     assert again["cfe"] == pytest.approx(best["cfe"])
-    assert (path / "training.jsonl").read_text().count("\n") >= 2
-    _, payload = ckpt.load_checkpoint(path / "checkpoints" / "latest.pt", expect=quick_cfg())
-    assert payload["counters"] == vars(c)
-    assert result.restarts["total"] == 0
-    names = {comp["name"] for comp in result.components}
-    assert {"learner", "shard-0", "shard-1", "rollout-0", "rollout-1", "evaluator"} <= names
 
 
 def test_metrics_endpoint_is_scraped_during_training(first_run):
