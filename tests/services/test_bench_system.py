@@ -4,7 +4,10 @@ import json
 import subprocess
 import sys
 
+import pytest
 
+
+@pytest.mark.slow
 def test_bench_system_smoke():
     proc = subprocess.run([sys.executable, "-m", "services.cli", "bench", "system", "--preset",
                            "tiny", "--seconds", "4", "--set", "env.episode_length=10",

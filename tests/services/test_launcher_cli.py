@@ -19,6 +19,8 @@ import pytest
 
 from sagmcs.train import checkpoint as ckpt
 
+pytestmark = pytest.mark.slow
+
 QUICK = ["env.episode_length=10", "replay.min_size=20", "learning.batch_size=8",
          "eval.episodes=2", "eval.interval_updates=40", "replay.samples_per_insert=1.6"]
 RAY = Path(sys.executable).with_name("ray")

@@ -11,6 +11,8 @@ import pytest
 
 from services.metrics import MetricsExporter
 
+pytestmark = pytest.mark.slow
+
 
 
 @pytest.fixture

@@ -27,6 +27,8 @@ from sagmcs.replay import concat_batches  # noqa: E402
 from services.learner import split  # noqa: E402
 from services.replay_shard import RateLimiter, ReplayShard  # noqa: E402
 
+pytestmark = pytest.mark.slow
+
 QUICK = ["env.episode_length=10", "replay.min_size=20", "learning.batch_size=8",
          "eval.episodes=2", "eval.interval_updates=40", "replay.samples_per_insert=1.6"]
 

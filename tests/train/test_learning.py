@@ -2,11 +2,15 @@
 greedy heuristic (and so random) by a clear margin on the same evaluation seeds (seeded, so
 repeatable; measured: CFE 0.418 vs greedy 0.183 and random 0.070, reward 307 vs 199 and 11)."""
 
+import pytest
+
 from sagmcs.config import load_config
 from sagmcs.policies import GreedyPolicy, RandomPolicy
 from sagmcs.rollout import evaluate_policy
 from sagmcs.train.checkpoint import load_checkpoint
 from sagmcs.train.serial import evaluate_network, train_serial
+
+pytestmark = pytest.mark.slow
 
 EVAL_EPISODES, EVAL_SEED = 24, 777
 
