@@ -28,7 +28,7 @@ def refresh_metrics(exporter: MetricsExporter, source: RunDirSource) -> None:
         exporter.update_from_training({**rows[-1], "weights_version": rows[-1].get("updates")})
 
 
-def main(argv: list[str]) -> int:
+def build_parser() -> argparse.ArgumentParser:
     from sagmcs.cli.common import port, positive_float
     parser = argparse.ArgumentParser(prog="sagmcs serve", description=__doc__.splitlines()[0])
     parser.add_argument("--run-dir", required=True)
@@ -38,7 +38,11 @@ def main(argv: list[str]) -> int:
     add_security_args(parser)
     parser.add_argument("--refresh", type=positive_float, default=2.0,
                         help="seconds between metric updates")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str]) -> int:
+    args = build_parser().parse_args(argv)
     try:
         token, tls = security_from_args(args, args.host)
     except ValueError as exc:
