@@ -71,8 +71,6 @@ class Demonstrations:
         ``demo`` (B,) bool marks those."""
         k = self.demo_rows(batch_size)
         ours = replay.sample(batch_size - k, rng, n_step, gamma)
-        if k == 0:
-            return {**ours, "demo": np.zeros(batch_size, dtype=bool)}
         theirs = self.replay.sample(k, rng, n_step, gamma)
         batch = concat_batches([ours, theirs])
         batch["demo"] = np.arange(batch_size) >= batch_size - k

@@ -167,3 +167,31 @@ def test_bad_demo_settings_are_refused(override, field):
 def test_margin_is_refused_for_maac():
     with pytest.raises(ConfigError, match=r"learning\.demo_margin"):
         load_config("tiny", ["model.kind=maac", "learning.demo_margin=0.5"])
+
+
+def test_demo_rows_and_readiness():
+    """The demo share of a batch, and learning waits until the demo replay can supply it."""
+    tiny = load_config("tiny")
+    off = Demonstrations(tiny, SagMcsEnv(tiny.env, tiny.reward, num_envs=4, seed=0), 32)
+    assert (off.enabled, off.policy, off.replay) == (False, None, None)
+    assert off.demo_rows(64) == 0 and off.ready(64)
+    cfg = load_config("tiny", ["learning.demo_fraction=0.25", "env.episode_length=5"])
+    env = SagMcsEnv(cfg.env, cfg.reward, num_envs=4, seed=0)
+    demo = Demonstrations(cfg, env, cfg.model.hidden)
+    assert demo.demo_rows(64) == 16 and demo.demo_rows(2) == 1
+    assert not demo.ready(64)
+    demo.replay = _filled(load_config("tiny", ["env.episode_length=8"]))   # 16 stored steps
+    assert len(demo.replay) == 16 and demo.ready(64) and not demo.ready(68)
+
+
+def test_sample_passes_rng_n_step_and_gamma_to_both_replays():
+    cfg = load_config("tiny", ["learning.demo_fraction=0.25"])
+    env = SagMcsEnv(cfg.env, cfg.reward, num_envs=4, seed=0)
+    demo = Demonstrations(cfg, env, cfg.model.hidden)
+    demo.replay = _filled(cfg, seed=50)
+    ours = _filled(cfg, seed=7)
+    a = demo.sample(ours, 16, np.random.default_rng(3), n_step=3, gamma=0.5)
+    b = demo.sample(ours, 16, np.random.default_rng(3), n_step=3, gamma=0.5)
+    np.testing.assert_array_equal(a["actions"], b["actions"])          # the caller's rng decides
+    steps = np.minimum(3, cfg.env.episode_length - a["t"])
+    np.testing.assert_allclose(a["discount"], 0.5 ** steps)            # every row is 3-step, γ 0.5

@@ -106,3 +106,42 @@ def test_maac_losses_by_hand():
                                   torch.tensor([False]))
     assert y.item() == pytest.approx(1 + 0.5 * (3.0 - 0.1 * logp), rel=1e-5)
     assert np.isfinite(loss.item())
+
+
+# ---------------------------------------------------------------- cases the mutation run found
+# (docs/testing.md): each pins a behaviour that a one-token change to losses.py broke unnoticed.
+
+def test_terminal_transitions_do_not_bootstrap():
+    r = torch.tensor([[0.5, -1.0]])
+    next_q = torch.tensor([[[1.0, 3.0], [2.0, 0.0]]])
+    done = torch.tensor([True])
+    assert losses.max_q_target(r, next_q, 0.99, done).tolist() == [[0.5, -1.0]]
+    assert losses.soft_q_target(r, next_q, 0.5, 0.99, done).tolist() == [[0.5, -1.0]]
+    logits = torch.zeros(1, 2, 2)
+    y = losses.maac_critic_target(r, next_q, logits, torch.tensor([[1, 0]]), 0.1, 0.99, done)
+    assert y.tolist() == [[0.5, -1.0]]
+
+
+def test_entropy_is_per_agent():
+    logits = torch.stack([torch.zeros(17), torch.tensor([50.0] + [0.0] * 16)])[None]   # (1, 2, 17)
+    h = losses.entropy(logits)
+    assert h.shape == (1, 2)
+    assert h[0, 0].item() == pytest.approx(math.log(17), rel=1e-6) and h[0, 1].item() < 1e-6
+
+
+@pytest.mark.parametrize("alpha,expected", [(0.01, 0.01 * math.exp(0.01)),
+                                            (0.001, 0.001 * math.exp(0.001))])
+def test_temperature_activation_at_the_boundaries(alpha, expected):
+    """At α = 0.01 and 0.001 exactly the lower piece applies (the reference's strict >)."""
+    assert losses.temperature_activation(torch.tensor(alpha)).item() == pytest.approx(expected, rel=1e-6)
+
+
+def test_maac_baseline_is_per_agent():
+    """Two agents with different Q: each one's baseline is its own Σ_a π(a)·Q(a)."""
+    logits = torch.log(torch.tensor([[[0.25, 0.75], [0.5, 0.5]]]))
+    q_all = torch.tensor([[[1.0, 3.0], [10.0, 0.0]]])
+    actions = torch.tensor([[1, 0]])
+    loss = losses.maac_actor_loss(logits, q_all, actions, alpha=0.1)
+    terms = [(math.log(0.75), 3.0 - 2.5), (math.log(0.5), 10.0 - 5.0)]
+    expected = sum(lp * (0.1 * lp - adv) for lp, adv in terms) / 2
+    assert loss.item() == pytest.approx(expected, rel=1e-5)

@@ -213,3 +213,35 @@ def test_network_actor_uses_station_guide(kind_overrides):
     c = NetworkActor(cfg, model, seed=0, mode="eval").act(obs, info)
     d = NetworkActor(load_config("tiny", kind_overrides), model, seed=0, mode="eval").act(obs, info)
     np.testing.assert_array_equal(c, d)
+
+
+# ---------------------------------------------------------------- cases the mutation run found
+
+def test_epsilon_schedules_clamp_and_fall_back_to_linear():
+    assert schedules.epsilon_soft(1.5, 0.9, 0.1) == pytest.approx(0.1)
+    assert schedules.epsilon_soft(-1.0, 0.9, 0.1) == pytest.approx(0.9)
+    # a zero end (or start) cannot decay exponentially: linear instead
+    assert schedules.epsilon_greedy(0.25, 0.8, 0.0, 0.5) == pytest.approx(0.4)
+    assert schedules.epsilon_greedy(0.25, 0.0, 0.8, 0.5) == pytest.approx(0.4)
+    assert schedules.epsilon_greedy(0.25, 0.8, 0.2, 0.5) == pytest.approx(0.8 * 0.25 ** 0.5)
+
+
+def test_multinomial_sampling_is_per_row_for_batched_unnormalised_probs():
+    """Rows of a (E, U, A) batch are sampled from their own distribution, whatever its total."""
+    rng = np.random.default_rng(0)
+    E, U, A = 3, 4, 17
+    chosen = rng.integers(0, A, (E, U))
+    probs = np.zeros((E, U, A))
+    probs[np.arange(E)[:, None], np.arange(U)[None], chosen] = 2.5      # one-hot, sums to 2.5
+    for _ in range(5):
+        assert np.array_equal(schedules.sample_epsilon_multinomial(probs, 0.0, rng), chosen)
+    last = np.zeros((E, U, A))
+    last[..., -1] = 1.0
+    assert (schedules.sample_epsilon_multinomial(last, 0.0, rng) == A - 1).all()
+
+
+def test_station_guide_is_strictly_below_the_threshold():
+    own = np.array([[[0.5, 0.5, 0.0, 0.0, 0.3, 0.1, 0.0]]])
+    assert schedules.station_guide(own, 0.3)[0, 0] == -1
+    own[..., 4] = 0.29
+    assert schedules.station_guide(own, 0.3)[0, 0] == 9          # full thrust along +x
