@@ -173,4 +173,4 @@ class LearnerActor:
         return counters
 
 
-__all__ = ["LearnerActor", "concat_batches", "split"]
+__all__ = ["LearnerActor", "split"]
