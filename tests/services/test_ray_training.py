@@ -108,7 +108,8 @@ def first_run(cluster, tmp_path_factory):
 
     def on_progress(row):
         rows.append(row)
-        if not scraped and row.get("updates", 0) > 0 and row.get("replay_size") \
+        # scrape once every shard has reported its size (shard stats arrive one by one)
+        if not scraped and row.get("updates", 0) > 0 and len(row.get("replay_size") or {}) == 2 \
                 and row.get("metrics_port"):
             url = f"http://127.0.0.1:{row['metrics_port']}/metrics"
             scraped.append(urllib.request.urlopen(url, timeout=10).read().decode())
