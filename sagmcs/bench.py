@@ -92,20 +92,12 @@ def matmul_peak(size: int = 2048) -> dict[str, float]:
 def _sample_batch_source(cfg: Config, hidden_size: int, episodes: int = 4):
     """A replay filled with a few random-policy episodes of ``cfg``."""
     from sagmcs.policies import RandomPolicy
-    from sagmcs.replay import CompactReplay, EpisodeCollector
+    from sagmcs.replay import CompactReplay
+    from sagmcs.rollout import play_episodes
     env = SagMcsEnv(cfg.env, cfg.reward, num_envs=episodes, seed=0)
-    policy = RandomPolicy(env, seed=0)
-    obs, info = env.reset()
-    hidden = (lambda: np.zeros((episodes, env.num_agents, hidden_size), np.float32)
-              if hidden_size else None)
-    collector = EpisodeCollector(env, hidden_size)
-    collector.start(info, hidden())
-    for _ in range(cfg.env.episode_length):
-        actions = policy.act(obs, info)
-        obs, reward, _, _, info = env.step(actions)
-        collector.add(actions, reward, info, hidden())
+    played, _ = play_episodes(env, RandomPolicy(env, seed=0), None, hidden_size)
     replay = CompactReplay(cfg.env, episodes * cfg.env.episode_length, hidden_size, seed=0)
-    for episode in collector.finish():
+    for episode in played:
         replay.add(episode)
     return replay
 

@@ -1,4 +1,6 @@
-"""Run whole episodes of a policy over batched envs and collect the final metrics."""
+"""Run whole episodes of a policy over batched envs: :func:`play_episodes` (the one acting loop
+of training, rollout actors and benchmarks: it records compact episodes for replay) and
+:func:`evaluate_policy` (final metrics on fixed seeds)."""
 
 from __future__ import annotations
 
@@ -15,6 +17,37 @@ from sagmcs.seeds import check_eval_seed
 
 #: Episodes stepped together in one batched env.
 MAX_BATCH = 64
+
+
+def play_episodes(env: SagMcsEnv, policy: Policy, seed: int | None, hidden_size: int = 0,
+                  weights_version: int = 0, collector=None) -> tuple[list, dict[str, np.ndarray]]:
+    """Plays one batch of E whole episodes from ``env.reset(seed)`` and returns them as compact
+    episodes stamped with ``weights_version``, with the (E,) final metrics.
+
+    The hidden state stored with each step is ``policy.hidden_numpy(E, U)`` when the policy has
+    one (a recurrent network), zeros otherwise. ``collector`` (default a new
+    :class:`sagmcs.replay.EpisodeCollector`) is what records the steps."""
+    from sagmcs.replay import EpisodeCollector
+    obs, info = env.reset(seed=seed)
+    policy.reset()
+    E, U = env.num_envs, env.num_agents
+    own_hidden = getattr(policy, "hidden_numpy", None)
+
+    def hidden():
+        if not hidden_size:
+            return None
+        if own_hidden is not None:
+            return own_hidden(E, U)
+        return np.zeros((E, U, hidden_size), np.float32)
+
+    collector = collector if collector is not None else EpisodeCollector(env, hidden_size)
+    collector.start(info, hidden())
+    truncated = np.zeros(E, dtype=bool)
+    while not truncated.all():
+        actions = policy.act(obs, info)
+        obs, reward, _, truncated, info = env.step(actions)
+        collector.add(actions, reward, info, hidden())
+    return collector.finish(weights_version), info["final_metrics"]
 
 
 def evaluate_policy(cfg: Config, make_policy: Callable[[SagMcsEnv], Policy], episodes: int,

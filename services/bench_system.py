@@ -88,19 +88,27 @@ def bench_system(cfg, seconds: float, actor_counts=(1, 2)) -> dict:
     return report
 
 
-def main(argv: list[str]) -> int:
-    from sagmcs.cli.common import (add_config_args, config_from_args, console, positive_float,
-                                   positive_int)
-    from sagmcs.config import ConfigError
-
-    p = argparse.ArgumentParser(prog="sagmcs bench system", description=__doc__.splitlines()[0])
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from sagmcs.cli.common import add_config_args, positive_float, positive_int
     add_config_args(p)
     p.add_argument("--seconds", type=positive_float, default=60.0,
                    help="wall-clock per configuration")
     p.add_argument("--actors", type=positive_int, nargs="+", default=[1, 2], metavar="N",
                    help="rollout-actor counts to run (default: 1 2)")
     p.add_argument("--json", action="store_true")
-    args = p.parse_args(argv)
+
+
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="sagmcs bench system", description=__doc__.splitlines()[0])
+    add_arguments(p)
+    return run(p.parse_args(argv))
+
+
+def run(args) -> int:
+    """``sagmcs bench system`` with parsed arguments."""
+    from sagmcs.cli.common import config_from_args, console
+    from sagmcs.config import ConfigError
+
     try:
         report = bench_system(config_from_args(args), args.seconds, tuple(args.actors))
     except (ConfigError, ValueError) as exc:

@@ -37,6 +37,7 @@ from services.api import evaluator_pb2 as pb
 from services.api import evaluator_pb2_grpc as pb_grpc
 
 log = logging.getLogger(__name__)
+from services.flags import add_security_args  # noqa: F401  (re-exported)
 from services.run_source import COUNTER_NAMES, EvaluationSource, NotReady, RunDirSource  # noqa: F401
 
 #: Full name of the query service, as reflection and the health service know it.
@@ -313,19 +314,6 @@ class TlsConfig:
         ca = Path(self.client_ca_file).read_bytes() if self.client_ca_file else None
         return grpc.ssl_server_credentials([(key, cert)], root_certificates=ca,
                                            require_client_auth=ca is not None)
-
-
-def add_security_args(parser) -> None:
-    """--token (default $SAGMCS_TOKEN), --tls-cert and --tls-key for a command that serves the API
-    (``sagmcs serve``, ``sagmcs train``); read them back with :func:`security_from_args`."""
-    import os
-    parser.add_argument("--token", default=os.environ.get("SAGMCS_TOKEN") or None,
-                        help="require this bearer token on the gRPC API (default $SAGMCS_TOKEN)")
-    parser.add_argument("--tls-cert", metavar="PEM", help="serve the gRPC API over TLS with this "
-                        "certificate chain (with --tls-key)")
-    parser.add_argument("--tls-key", metavar="PEM", help="private key of --tls-cert")
-    parser.add_argument("--insecure", action="store_true", help="allow a non-loopback gRPC bind "
-                        "without --token (refused otherwise)")
 
 
 def security_from_args(args, host: str) -> tuple[str | None, TlsConfig | None]:

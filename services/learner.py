@@ -166,9 +166,8 @@ class LearnerActor:
         and weights version with the driver's episodes, env steps and evaluations)."""
         import torch
         counters = {**counters, "updates": self.updates, "weights_version": self.version}
-        state = self.rng.bit_generator.state
         ckpt.save_checkpoint(self.checkpoints / name, self.cfg, self.learner.state_dict(),
-                             counters, {"numpy": state, "actor": state,
+                             counters, {"numpy": self.rng.bit_generator.state,
                                         "torch": torch.get_rng_state()})
         return counters
 

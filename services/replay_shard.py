@@ -1,12 +1,6 @@
 """A replay shard: :class:`sagmcs.replay.CompactReplay` behind a Ray actor, with a Reverb-style
-rate limiter (DESIGN §4.1).
+rate limiter (:class:`sagmcs.replay.RateLimiter`, DESIGN §4.1) that inserts and samples wait on:
 
-Rate limiter (Reverb's ``SampleToInsertRatio``), counted in transitions (env steps):
-
-- sampling waits until the shard holds ``min_size`` steps (and at least the batch);
-- with ``credit = (inserted - min_size) * samples_per_insert + error_buffer - sampled``,
-  a sample of ``n`` transitions waits while ``credit < n`` (inserts lag), and an insert waits while
-  ``credit > 2 * error_buffer`` (samples lag);
 - every wait is bounded by a timeout: the call then returns ``None`` (sample) or ``False`` (insert)
   and the caller retries later, so nothing deadlocks on a small machine.
 
@@ -24,7 +18,7 @@ from typing import Any
 import numpy as np
 import ray
 
-from sagmcs.replay import CompactReplay
+from sagmcs.replay import CompactReplay, RateLimiter
 
 
 def shard_capacity(cfg, num_shards: int, hidden_size: int) -> int:
@@ -36,28 +30,6 @@ def shard_capacity(cfg, num_shards: int, hidden_size: int) -> int:
     if probe.nbytes() > budget:
         steps = max(cfg.env.episode_length, int(steps * budget / probe.nbytes()))
     return int(steps)
-
-
-class RateLimiter:
-    """The samples-per-insert bookkeeping (no waiting here; see :class:`ReplayShard`)."""
-
-    def __init__(self, min_size: int, samples_per_insert: float, error_buffer: float):
-        if samples_per_insert <= 0:
-            raise ValueError(f"samples_per_insert: expected a number > 0, got {samples_per_insert}")
-        self.min_size = int(min_size)
-        self.spi = float(samples_per_insert)
-        self.error_buffer = float(error_buffer)
-        self.inserted = 0
-        self.sampled = 0
-
-    def credit(self) -> float:
-        return (self.inserted - self.min_size) * self.spi + self.error_buffer - self.sampled
-
-    def can_insert(self) -> bool:
-        return self.inserted < self.min_size or self.credit() <= 2 * self.error_buffer
-
-    def can_sample(self, size: int, n: int) -> bool:
-        return size >= max(self.min_size, n) and self.credit() >= n
 
 
 @ray.remote(num_cpus=0.1, max_restarts=3, max_task_retries=0)
@@ -134,4 +106,4 @@ class ReplayShard:
         return os.getpid()
 
 
-__all__ = ["ReplayShard", "RateLimiter", "shard_capacity"]
+__all__ = ["ReplayShard", "shard_capacity"]

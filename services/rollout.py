@@ -19,7 +19,7 @@ import ray
 from sagmcs.env.batched import SagMcsEnv
 from sagmcs.learning.actor import NetworkActor
 from sagmcs.models import build_model
-from sagmcs.replay import EpisodeCollector
+from sagmcs.rollout import play_episodes
 from services.faults import FaultPoint
 
 
@@ -122,23 +122,14 @@ class RolloutActor:
         for seed in seeds if stored else ():
             self._refresh_weights()
             self.actor.set_progress(progress)
-            obs, info = self.env.reset(seed=int(seed))
-            self.actor.reset()
-            E, U = self.env.num_envs, self.env.num_agents
-            collector = EpisodeCollector(self.env, self.hidden_size)
-            collector.start(info, self.actor.hidden_numpy(E, U))
-            for _ in range(self.cfg.env.episode_length):
-                actions = self.actor.act(obs, info)
-                obs, reward, _, _, info = self.env.step(actions)
-                collector.add(actions, reward, info, self.actor.hidden_numpy(E, U))
-            final = info["final_metrics"]
+            version = max(self.actor.version, 0)
+            self.pending, final = play_episodes(self.env, self.actor, int(seed), self.hidden_size,
+                                                version)
             train_reward = float(np.mean(final["reward"]))
             train_cfe = float(np.mean(final["cfe"]))
-            version = max(self.actor.version, 0)
-            self.pending = collector.finish(version)
             lags_version.append(version)
-            episodes += E
-            steps += E * self.cfg.env.episode_length
+            episodes += self.env.num_envs
+            steps += self.env.num_envs * self.cfg.env.episode_length
             stored = self._insert_pending()
             if not stored:
                 break

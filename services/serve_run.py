@@ -12,7 +12,8 @@ import signal
 import sys
 import threading
 
-from services.grpc_server import add_security_args, security_from_args, serve
+from services.flags import add_serve_args
+from services.grpc_server import security_from_args, serve
 from services.run_source import RunDirSource
 from services.metrics import MetricsExporter
 
@@ -29,20 +30,17 @@ def refresh_metrics(exporter: MetricsExporter, source: RunDirSource) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from sagmcs.cli.common import port, positive_float
     parser = argparse.ArgumentParser(prog="sagmcs serve", description=__doc__.splitlines()[0])
-    parser.add_argument("--run-dir", required=True)
-    parser.add_argument("--host", default="127.0.0.1", help="interface to bind (default loopback)")
-    parser.add_argument("--grpc-port", type=port, default=50051)
-    parser.add_argument("--metrics-port", type=port, default=9100)
-    add_security_args(parser)
-    parser.add_argument("--refresh", type=positive_float, default=2.0,
-                        help="seconds between metric updates")
+    add_serve_args(parser)
     return parser
 
 
 def main(argv: list[str]) -> int:
-    args = build_parser().parse_args(argv)
+    return run(build_parser().parse_args(argv))
+
+
+def run(args) -> int:
+    """``sagmcs serve`` with parsed arguments."""
     try:
         token, tls = security_from_args(args, args.host)
     except ValueError as exc:

@@ -8,7 +8,7 @@ from typing import Any, Callable
 
 import ray
 
-from sagmcs.train.serial import Counters
+from sagmcs.train.loop import Counters
 
 #: Errors that mean "the actor died" (or is restarting) for a call.
 ACTOR_ERRORS = (ray.exceptions.RayActorError,)

@@ -26,16 +26,7 @@ def argv_of(command: str) -> list[str]:
 
 
 def parser_for(argv: list[str]):
-    if argv[0] == "query":
-        from services.query import build_parser
-        return build_parser(), argv[1:]
-    if argv[0] == "serve":
-        from services.serve_run import build_parser
-        return build_parser(), argv[1:]
-    if argv[0] == "train" and "--serial" not in argv:
-        from services.launcher import build_parser
-        return build_parser(), argv[1:]
-    from sagmcs.cli import build_parser
+    from services.cli import build_parser        # the one tree of the `sagmcs` console script
     return build_parser(), argv
 
 

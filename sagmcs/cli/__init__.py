@@ -6,16 +6,19 @@ from __future__ import annotations
 import argparse
 import sys
 
-from sagmcs.cli import compare_commands, env_commands, train_commands
+from sagmcs.cli import compare_commands, env_commands, experiment_commands, train_commands
 from sagmcs.cli.common import UsageError, add_config_args, int_list, positive_int
 from sagmcs.config import ConfigError
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(extend=None) -> argparse.ArgumentParser:
+    """The command tree. ``extend(sub, parsers)`` adds to it (the service layer's ``serve``,
+    ``query``, ``bench system``, distributed ``train`` and ``experiment run``); ``parsers`` maps
+    "train", "bench" (a subparsers object) and "experiment run" to what it may extend."""
     parser = argparse.ArgumentParser(
         prog="sagmcs", description="SAG-MCS simulator and ms-SDRGN training",
-        epilog="service commands (installed console script): sagmcs serve --run-dir D; "
-               "sagmcs query status|latest|history|watch|evaluate --target HOST:PORT")
+        epilog=None if extend else "service commands (the installed console script): sagmcs "
+               "serve, sagmcs query, distributed sagmcs train, sagmcs experiment run")
     sub = parser.add_subparsers(dest="command", required=True)
 
     env = sub.add_parser("env", help="run the environment").add_subparsers(dest="env_command",
@@ -46,14 +49,16 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_args(p)
     p.set_defaults(func=env_commands.cmd_config_show)
 
-    train_commands.add_parsers(sub)
+    parsers = {"bench": bench, **train_commands.add_parsers(sub),
+               **experiment_commands.add_parsers(sub)}
     compare_commands.add_parsers(sub)
+    if extend is not None:
+        extend(sub, parsers)
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+def main(argv: list[str] | None = None, parser: argparse.ArgumentParser | None = None) -> int:
+    args = (parser or build_parser()).parse_args(argv)
     try:
         return args.func(args)
     except (ConfigError, UsageError) as exc:

@@ -27,8 +27,8 @@ def cmd_train(args) -> int:
     from sagmcs.train.serial import train_serial, with_episodes
     if not args.serial:
         raise UsageError("train: the distributed Ray trainer lives in the service layer; run the "
-                         "installed `sagmcs` console script (or `python -m services.cli train …`), "
-                         "or pass --serial")
+                         "installed `sagmcs` console script (or `python -m sagmcs`), or pass "
+                         "--serial")
     cfg = with_episodes(config_from_args(args), args.episodes)
     run_dir = Path(args.run_dir or f"runs/{cfg.preset}-{time.strftime('%Y%m%d-%H%M%S')}")
     columns = (TextColumn("[bold]train[/]"), BarColumn(), TextColumn("{task.completed}/{task.total} ep"),
@@ -37,6 +37,8 @@ def cmd_train(args) -> int:
         task = progress.add_task("train", total=cfg.learning.episodes, status="starting")
 
         def on_progress(row):
+            if row.get("evaluation") is not None:
+                return
             cfe = "–" if row["eval_cfe"] is None else f"{row['eval_cfe']:.3f}"
             progress.update(task, completed=min(row["episode"], cfg.learning.episodes), status=(
                 f"{row['env_steps_per_s']:,.0f} env steps/s  {row['updates_per_s']:.1f} upd/s  "
@@ -166,7 +168,7 @@ def cmd_plot(args) -> int:
     return 0
 
 
-def add_parsers(sub) -> None:
+def add_parsers(sub) -> dict:
     from sagmcs.cli.common import add_config_args, positive_int
 
     p = sub.add_parser("train", help="train ms-SDRGN or a baseline")
@@ -177,6 +179,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in --run-dir")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_train)
+    train = p
 
     p = sub.add_parser("plot", help="learning curves of a run directory as PNG")
     p.add_argument("--run-dir", required=True, action="append",
@@ -202,6 +205,7 @@ def add_parsers(sub) -> None:
         else:
             p.add_argument("--out", required=True, help="GIF path")
             p.set_defaults(func=cmd_render)
+    return {"train": train}
 
 
 def _print_report(title: str, report: dict, as_json: bool) -> None:

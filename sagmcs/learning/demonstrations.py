@@ -5,9 +5,8 @@ those envs (so their stored hidden states are the network's own). Their episodes
 smaller replay that the policy's episodes never evict, and each learner batch mixes both:
 
     demo = Demonstrations(cfg, env, hidden_size)         # None-safe: demo.enabled
-    actions = demo.override(actor.act(obs, info), obs, info)
-    ...
-    ours, theirs = demo.split(collector.finish(version))   # episodes of the policy, of greedy
+    episodes, _ = play_episodes(env, demo.wrap(actor), seed, hidden_size, version)
+    ours, theirs = demo.split(episodes)                   # episodes of the policy, of greedy
     batch = demo.sample(replay, batch_size, rng, n_step, gamma)   # with a (B,) "demo" mask
 """
 
@@ -20,6 +19,22 @@ import numpy as np
 from sagmcs.config import Config
 from sagmcs.policies import GreedyPolicy
 from sagmcs.replay import CompactReplay, concat_batches
+
+
+class _Demonstrated:
+    """A policy whose demo envs are flown by the demonstrator; the network still runs on them."""
+
+    def __init__(self, policy, demo: "Demonstrations"):
+        self.policy, self.demo = policy, demo
+
+    def reset(self) -> None:
+        self.policy.reset()
+
+    def act(self, obs, info) -> np.ndarray:
+        return self.demo.override(self.policy.act(obs, info), obs, info)
+
+    def hidden_numpy(self, num_envs: int, num_agents: int):
+        return self.policy.hidden_numpy(num_envs, num_agents)
 
 
 def demo_env_count(num_envs: int, fraction: float) -> int:
@@ -50,6 +65,10 @@ class Demonstrations:
         n = self.num_demo_envs
         actions[:n] = self.policy.act(obs, info)[:n]
         return actions
+
+    def wrap(self, policy):
+        """``policy`` with the demo envs' actions replaced (``policy`` itself when disabled)."""
+        return _Demonstrated(policy, self) if self.enabled else policy
 
     def split(self, episodes: list) -> tuple[list, list]:
         """(episodes of the policy, episodes of the demonstrator); the demonstrator's go into its

@@ -22,11 +22,17 @@ class CheckpointError(ValueError):
 
 
 def save_checkpoint(path: str | Path, cfg: Config, learner_state: dict[str, Any],
-                    counters: dict[str, int], rng_state: dict[str, Any]) -> Path:
+                    counters: dict[str, int], rng_state: dict[str, Any],
+                    replay_ratio: dict[str, int] | None = None) -> Path:
+    """Writes a resumable checkpoint atomically: config, learner state, counters, RNG streams
+    (``numpy``, ``torch`` and, for the serial trainer, ``actor``) and the serial trainer's
+    replay-ratio bookkeeping."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {"format": FORMAT, "config": cfg.to_dict(), "learner": learner_state,
                "counters": dict(counters), "rng": rng_state}
+    if replay_ratio is not None:
+        payload["replay_ratio"] = dict(replay_ratio)
     atomic_write(path, lambda f: torch.save(payload, f))
     return path
 

@@ -54,7 +54,7 @@ class RunDir:
             if resume:
                 if not self.config_file.is_file():
                     raise RunDirError(f"--resume: {self.path} holds no run (no config.json)")
-                self._check_same_run(cfg)
+                self.check_same_run(cfg)
                 if self.latest_checkpoint() is None:
                     raise RunDirError(self._no_checkpoint())
             elif self.config_file.exists():
@@ -100,7 +100,9 @@ class RunDir:
         return (f"--resume: {self.path} has no checkpoint (checkpoints/latest.pt) to resume from; "
                 f"remove it to start over there, or choose another --run-dir")
 
-    def _check_same_run(self, cfg: Config) -> None:
+    def check_same_run(self, cfg: Config) -> None:
+        """RunDirError (one line) when ``cfg`` differs from the stored run in a field that a
+        resume cannot change."""
         try:
             stored = config_from_dict(json.loads(self.config_file.read_text()))
         except (ValueError, TypeError) as exc:

@@ -8,8 +8,7 @@ dataclass, a docstring per field). The same seed gives the same run.
 
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -18,35 +17,17 @@ import torch
 
 from sagmcs.config import Config, ConfigError
 from sagmcs.env.batched import SagMcsEnv
-from sagmcs.env.metrics import DIAGNOSTIC_NAMES, METRIC_NAMES, summarize
+from sagmcs.env.metrics import summarize
 from sagmcs.learning.actor import NetworkActor
 from sagmcs.learning.demonstrations import Demonstrations
 from sagmcs.learning.learner import make_learner
 from sagmcs.models import build_model
-from sagmcs.replay import CompactReplay, EpisodeCollector
-from sagmcs.rollout import evaluate_policy
+from sagmcs.replay import CompactReplay, RateLimiter
+from sagmcs.rollout import evaluate_policy, play_episodes
 from sagmcs.seeds import episode_seed
 from sagmcs.train import checkpoint as ckpt
+from sagmcs.train.loop import Counters, TrainingLoop, TrainResult
 from sagmcs.train.rundir import RunDir
-
-
-@dataclass
-class Counters:
-    """What --resume continues."""
-
-    episodes: int = 0
-    env_steps: int = 0
-    updates: int = 0
-    weights_version: int = 0
-    evaluations: int = 0
-
-
-@dataclass
-class TrainResult:
-    counters: Counters
-    final: dict[str, dict[str, float]] | None
-    history: list[dict[str, Any]] = field(default_factory=list)
-    interrupted: bool = False
 
 
 def evaluate_network(cfg: Config, weights: dict[str, torch.Tensor], alpha: float,
@@ -68,123 +49,136 @@ def train_serial(cfg: Config, run_dir: str | Path, resume: bool = False,
                  on_progress: Callable[[dict[str, Any]], None] | None = None,
                  checkpoint_every_s: float = 120.0) -> TrainResult:
     # ---------------------------------------------------------------- 1. setup
-    ln, E = cfg.learning, cfg.services.envs_per_actor
+    E, T = cfg.services.envs_per_actor, cfg.env.episode_length
     run = RunDir(run_dir)
     run.prepare(cfg, resume=resume)
-    torch.manual_seed(ln.seed)
-    rng = np.random.default_rng(ln.seed)
-    learner = make_learner(cfg)
-    actor = NetworkActor(cfg, build_model(cfg.model, cfg.env), seed=ln.seed + 1)
-    hidden_size = getattr(learner.model, "hidden_size", 0)
-    replay = CompactReplay(cfg.env, cfg.replay.capacity, hidden_size, seed=ln.seed + 2)
-    counters = Counters()
-    if resume and run.latest_checkpoint() is not None:
-        _, payload = ckpt.load_checkpoint(run.latest_checkpoint(), expect=cfg)
-        learner.load_state_dict(payload["learner"])
-        counters = Counters(**payload["counters"])
-        rng.bit_generator.state = payload["rng"]["numpy"]
-        actor.rng.bit_generator.state = payload["rng"]["actor"]
-        torch.set_rng_state(payload["rng"]["torch"])
-    actor.load_weights(learner.policy_weights(), counters.weights_version, learner.temperature)
-    env = SagMcsEnv(cfg.env, cfg.reward, num_envs=E, seed=0)
-    demo = Demonstrations(cfg, env, hidden_size, seed=ln.seed + 3)
-    history = run.read_evaluations()
-
-    def save(name: str = "latest.pt") -> None:
-        ckpt.save_checkpoint(run.checkpoints / name, cfg, learner.state_dict(), vars(counters),
-                             {"numpy": rng.bit_generator.state, "actor": actor.rng.bit_generator.state,
-                              "torch": torch.get_rng_state()})
-
-    def evaluate() -> dict[str, Any]:
-        results = evaluate_network(cfg, learner.policy_weights(), learner.temperature,
-                                   cfg.eval.episodes, cfg.eval.seed)
-        record = {"step": counters.env_steps, "episode": counters.episodes,
-                  "updates": counters.updates, "weights_version": counters.weights_version,
-                  "time": time.time(), **summarize(results)}
-        counters.evaluations += 1
-        run.append_evaluation(record)
-        history.append(record)
-        if record["cfe"]["mean"] >= max(h["cfe"]["mean"] for h in history):
-            save("best.pt")  # the best-evaluated policy so far, next to latest.pt
-        return record
-
-    stats: dict[str, float] = {}
-    started = last_save = time.monotonic()
-    checkpointed = run.latest_checkpoint() is not None
-    steps_at_start, updates_at_start = counters.env_steps, counters.updates
-    next_eval = (counters.updates // cfg.eval.interval_updates + 1) * cfg.eval.interval_updates
+    parts = SerialParts(cfg, run, resume)
+    counters = parts.counters
+    loop = TrainingLoop(cfg, run, counters, checkpoint_every_s, on_progress)
     interrupted = False
-    owed = 0.0                        # updates the replay ratio asks for and not yet run
     try:
-        while counters.episodes < ln.episodes:
+        while not loop.acting_done():
             # ---------------------------------------------------------- 2. acting
-            actor.set_progress(counters.episodes / ln.episodes)
-            obs, info = env.reset(seed=episode_seed(ln.seed, counters.episodes // E))
-            actor.reset()
-            collector = EpisodeCollector(env, hidden_size)
-            collector.start(info, actor.hidden_numpy(E, env.num_agents))
-            for _ in range(cfg.env.episode_length):
-                actions = demo.override(actor.act(obs, info), obs, info)
-                obs, reward, _, _, info = env.step(actions)
-                collector.add(actions, reward, info, actor.hidden_numpy(E, env.num_agents))
-            ours = slice(demo.num_demo_envs, E)      # the policy's envs; the rest are demonstrations
-            train_metrics = {k: v[ours] for k, v in info["final_metrics"].items()}
-
+            parts.actor.set_progress(loop.progress())
+            episodes, final = play_episodes(parts.env, parts.policy,
+                                            episode_seed(cfg.learning.seed, counters.episodes // E),
+                                            parts.hidden_size, counters.weights_version)
             # ---------------------------------------------------------- 3. storing
-            own, _ = demo.split(collector.finish(counters.weights_version))
-            for episode in own:
-                replay.add(episode)
-            counters.episodes += E
-            counters.env_steps += E * cfg.env.episode_length
-
+            loop.acted(E, E * T, parts.store(episodes, final), parts.actor.epsilon)
             # ---------------------------------------------------------- 4. learning
-            if len(replay) >= max(cfg.replay.min_size, ln.batch_size) and demo.ready(ln.batch_size):
-                owed += cfg.updates_per_episode * E        # the replay ratio, fractions carried over
-                for _ in range(int(owed + 1e-9)):
-                    owed -= 1
-                    batch = (demo.sample(replay, ln.batch_size, rng, ln.n_step, ln.gamma)
-                             if demo.enabled else
-                             replay.sample(ln.batch_size, rng, ln.n_step, ln.gamma))
-                    stats = learner.update(batch)
-                    counters.updates += 1
-                counters.weights_version = counters.updates
-                actor.load_weights(learner.policy_weights(), counters.weights_version,
-                                   learner.temperature)
-
-            # ---------------------------------------------------------- 5. evaluation
-            latest = None
-            if counters.updates >= next_eval:
-                latest = evaluate()
-                next_eval = (counters.updates // cfg.eval.interval_updates + 1) * cfg.eval.interval_updates
-            # every checkpoint_every_s, and the first one right after the first updates, so
-            # that a run killed early can already be resumed
-            if time.monotonic() - last_save > checkpoint_every_s or (
-                    not checkpointed and counters.updates > 0):
-                save()
-                last_save, checkpointed = time.monotonic(), True
-
-            elapsed = max(time.monotonic() - started, 1e-9)
-            row = {"episode": counters.episodes, "env_steps": counters.env_steps,
-                   "updates": counters.updates, "epsilon": actor.epsilon,
-                   "train_reward": float(np.mean(train_metrics["reward"])),
-                   "train_cfe": float(np.mean(train_metrics["cfe"])),
-                   "env_steps_per_s": (counters.env_steps - steps_at_start) / elapsed,
-                   "updates_per_s": (counters.updates - updates_at_start) / elapsed,
-                   "eval_cfe": history[-1]["cfe"]["mean"] if history else None,
-                   "alpha": learner.temperature, **stats}
-            run.append_training(row)
-            if on_progress is not None:
-                on_progress({**row, "evaluation": latest})
+            due = parts.updates_due()
+            for _ in range(due):
+                stats = parts.learner.update(parts.sample())
+                loop.learned(parts.learner.updates, parts.learner.updates, stats,
+                             parts.learner.temperature)
+            if due:
+                parts.publish()
+            # ---------------------------------------------------------- 5. evaluation, checkpoint
+            if loop.take_evaluation():
+                loop.record_evaluation(parts.evaluate(), counters.weights_version, parts.save_best)
+            if loop.checkpoint_due():
+                parts.save()
+                loop.checkpointed()
+            loop.record_training()
     except KeyboardInterrupt:
         interrupted = True
     # ---------------------------------------------------------- 6. final checkpoint and table
-    save()
-    final = None
-    if not interrupted:
-        if not history or history[-1]["updates"] != counters.updates:
-            evaluate()
-        final = {k: history[-1][k] for k in METRIC_NAMES + DIAGNOSTIC_NAMES if k in history[-1]}
-    return TrainResult(counters=counters, final=final, history=history, interrupted=interrupted)
+    parts.save()
+    if not interrupted and loop.needs_final_evaluation():
+        loop.record_evaluation(parts.evaluate(), counters.weights_version, parts.save_best)
+        parts.save()               # with the final evaluation counted
+    return loop.result(interrupted)
+
+
+class SerialParts:
+    """The serial trainer's components: learner, acting network, env batch, replay with its rate
+    limiter, demonstrations and RNG streams; restored from ``latest.pt`` on resume."""
+
+    def __init__(self, cfg: Config, run: RunDir, resume: bool):
+        ln = cfg.learning
+        self.cfg, self.run = cfg, run
+        torch.manual_seed(ln.seed)
+        self.rng = np.random.default_rng(ln.seed)
+        self.learner = make_learner(cfg)
+        self.actor = NetworkActor(cfg, build_model(cfg.model, cfg.env), seed=ln.seed + 1)
+        self.hidden_size = getattr(self.learner.model, "hidden_size", 0)
+        self.replay = CompactReplay(cfg.env, cfg.replay.capacity, self.hidden_size, seed=ln.seed + 2)
+        self.ratio = serial_rate_limiter(cfg)
+        self.counters = _restore(cfg, run, self.learner, self.actor, self.rng, self.ratio) \
+            if resume else Counters()
+        self.env = SagMcsEnv(cfg.env, cfg.reward, num_envs=cfg.services.envs_per_actor, seed=0)
+        self.demo = Demonstrations(cfg, self.env, self.hidden_size, seed=ln.seed + 3)
+        self.policy = self.demo.wrap(self.actor)
+        self.publish()
+
+    def store(self, episodes: list, final: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Adds the policy's episodes to the replay (demonstrations to theirs); returns the final
+        metrics of the policy's envs."""
+        own, _ = self.demo.split(episodes)
+        for episode in own:
+            self.replay.add(episode)
+            self.ratio.inserted += episode.num_steps
+        ours = slice(self.demo.num_demo_envs, self.env.num_envs)
+        return {k: v[ours] for k, v in final.items()}
+
+    def updates_due(self) -> int:
+        """Updates that ``replay.samples_per_insert`` allows now."""
+        batch = self.cfg.learning.batch_size
+        return self.ratio.samples_due(len(self.replay), batch) if self.demo.ready(batch) else 0
+
+    def sample(self) -> dict[str, Any]:
+        ln = self.cfg.learning
+        self.ratio.sampled += ln.batch_size
+        if self.demo.enabled:
+            return self.demo.sample(self.replay, ln.batch_size, self.rng, ln.n_step, ln.gamma)
+        return self.replay.sample(ln.batch_size, self.rng, ln.n_step, ln.gamma)
+
+    def publish(self) -> None:
+        """The acting network takes the learner's weights (version = updates)."""
+        self.counters.weights_version = max(self.counters.weights_version, self.learner.updates)
+        self.actor.load_weights(self.learner.policy_weights(), self.counters.weights_version,
+                                self.learner.temperature)
+
+    def evaluate(self) -> dict[str, Any]:
+        results = evaluate_network(self.cfg, self.learner.policy_weights(),
+                                   self.learner.temperature, self.cfg.eval.episodes,
+                                   self.cfg.eval.seed)
+        return summarize(results)
+
+    def save(self, name: str = "latest.pt") -> None:
+        rng = {"numpy": self.rng.bit_generator.state, "actor": self.actor.rng.bit_generator.state,
+               "torch": torch.get_rng_state()}
+        ckpt.save_checkpoint(self.run.checkpoints / name, self.cfg, self.learner.state_dict(),
+                             vars(self.counters), rng, replay_ratio=self.ratio.state_dict())
+
+    def save_best(self, record: dict[str, Any]) -> None:
+        """best.pt: a weights-only policy of the evaluated weights, as a distributed run's."""
+        card = {"counters": dict(vars(self.counters)), "evaluation": record,
+                "weights_version": self.counters.weights_version}
+        ckpt.save_policy(self.run.checkpoints / "best.pt", self.cfg, self.learner.policy_weights(),
+                         self.learner.temperature, card)
+
+
+def serial_rate_limiter(cfg: Config) -> RateLimiter:
+    """The serial trainer's replay ratio: the rate limiter of a replay shard, asked after every
+    inserted batch how many updates ``replay.samples_per_insert`` allows."""
+    return RateLimiter(max(cfg.replay.min_size, cfg.learning.batch_size),
+                       cfg.replay.samples_per_insert, cfg.learning.batch_size)
+
+
+def _restore(cfg: Config, run: RunDir, learner, actor: NetworkActor, rng: np.random.Generator,
+             ratio: RateLimiter) -> Counters:
+    """Loads ``latest.pt`` into the learner, the RNG streams and the replay ratio."""
+    _, payload = ckpt.load_checkpoint(run.latest_checkpoint(), expect=cfg)
+    learner.load_state_dict(payload["learner"])
+    counters = Counters(**payload["counters"])
+    rng.bit_generator.state = payload["rng"]["numpy"]
+    if "actor" in payload["rng"]:       # a distributed run's checkpoint has no serial actor
+        actor.rng.bit_generator.state = payload["rng"]["actor"]
+    torch.set_rng_state(payload["rng"]["torch"])
+    ratio.load_state_dict(payload.get("replay_ratio") or {
+        "inserted": counters.env_steps, "sampled": counters.updates * cfg.learning.batch_size})
+    return counters
 
 
 def with_episodes(cfg: Config, episodes: int | None) -> Config:
@@ -195,4 +189,4 @@ def with_episodes(cfg: Config, episodes: int | None) -> Config:
     return replace(cfg, learning=replace(cfg.learning, episodes=int(episodes)))
 
 
-__all__ = ["train_serial", "evaluate_network", "Counters", "TrainResult", "with_episodes"]
+__all__ = ["train_serial", "SerialParts", "evaluate_network", "serial_rate_limiter", "with_episodes"]

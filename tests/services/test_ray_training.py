@@ -19,13 +19,14 @@ import ray  # noqa: E402
 from sagmcs.config import load_config  # noqa: E402
 from sagmcs.env.metrics import summarize  # noqa: E402
 from sagmcs.train import checkpoint as ckpt  # noqa: E402
-from sagmcs.train.serial import evaluate_network  # noqa: E402
+from sagmcs.train.serial import evaluate_network, train_serial, with_episodes  # noqa: E402
 from services.api import evaluator_pb2 as pb  # noqa: E402
 from services.api import evaluator_pb2_grpc as pb_grpc  # noqa: E402
 from services.launcher import train_distributed  # noqa: E402
 from sagmcs.replay import concat_batches  # noqa: E402
+from sagmcs.rollout import play_episodes  # noqa: E402
 from services.learner import split  # noqa: E402
-from services.replay_shard import RateLimiter, ReplayShard  # noqa: E402
+from services.replay_shard import ReplayShard  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
@@ -248,32 +249,14 @@ def _episodes(cfg):
     from sagmcs.env.batched import SagMcsEnv
     from sagmcs.learning.actor import NetworkActor
     from sagmcs.models import build_model
-    from sagmcs.replay import EpisodeCollector
     model = build_model(cfg.model, cfg.env)
     actor = NetworkActor(cfg, model, seed=0)
     env = SagMcsEnv(cfg.env, cfg.reward, num_envs=cfg.services.envs_per_actor, seed=0)
-    obs, info = env.reset(seed=1)
-    E, U = env.num_envs, env.num_agents
-    collector = EpisodeCollector(env, model.hidden_size)
-    collector.start(info, actor.hidden_numpy(E, U))
-    for _ in range(cfg.env.episode_length):
-        actions = actor.act(obs, info)
-        obs, reward, _, _, info = env.step(actions)
-        collector.add(actions, reward, info, actor.hidden_numpy(E, U))
-    return collector.finish(3), model.hidden_size
+    episodes, _ = play_episodes(env, actor, 1, model.hidden_size, weights_version=3)
+    return episodes, model.hidden_size
 
 
-def test_rate_limiter_bookkeeping():
-    lim = RateLimiter(min_size=20, samples_per_insert=2.0, error_buffer=10.0)
-    assert lim.can_insert() and not lim.can_sample(size=0, n=1)
-    lim.inserted = 20
-    assert lim.can_sample(20, 10) and not lim.can_sample(20, 11)   # credit = error buffer
-    lim.inserted = 25                                              # credit 20: still inserts
-    assert lim.can_insert() and lim.can_sample(25, 20)
-    lim.inserted = 26                                              # credit 22 > 2·buffer
-    assert not lim.can_insert()
-    with pytest.raises(ValueError, match="samples_per_insert"):
-        RateLimiter(1, 0.0, 1.0)
+def test_learner_splits_a_batch_across_shards():
     assert split(10, 3) == [4, 3, 3] and sum(split(7, 2)) == 7
 
 
@@ -300,3 +283,36 @@ def test_replay_shard_rate_limits_with_timeouts(cluster):
         assert both["actions"].shape[0] == 12 and both["obs"]["local"].shape[0] == 12
     finally:
         ray.kill(shard)
+
+
+def test_serial_and_distributed_runs_write_the_same_files(first_run, tmp_path):
+    """The same config trained serially and on Ray: the same run-directory layout, the same kinds
+    of records, checkpoints and best.pt, and the same replay ratio (samples per inserted step)."""
+    path, result, *_ = first_run
+    serial = train_serial(with_episodes(quick_cfg(), 24), tmp_path / "serial")
+
+    def files(run):
+        return sorted(str(p.relative_to(run)) for p in run.rglob("*") if p.is_file())
+
+    assert files(path) == files(tmp_path / "serial") == [
+        "checkpoints/best.pt", "checkpoints/latest.pt", "config.json", "evaluations.jsonl",
+        "training.jsonl"]
+    for name in ("evaluations.jsonl", "training.jsonl"):
+        ours = json.loads((tmp_path / "serial" / name).read_text().splitlines()[-1])
+        theirs = json.loads((path / name).read_text().splitlines()[-1])
+        assert set(ours) <= set(theirs), set(ours) - set(theirs)
+    for run in (path, tmp_path / "serial"):
+        _, best = ckpt.load_checkpoint(run / "checkpoints" / "best.pt")
+        assert best["format"] == ckpt.POLICY_FORMAT
+        assert {"counters", "evaluation", "weights_version"} <= set(best["card"])
+        _, latest = ckpt.load_checkpoint(run / "checkpoints" / "latest.pt")
+        assert {"learner", "counters", "rng", "config"} <= set(latest)
+        assert {"numpy", "torch"} <= set(latest["rng"])
+    cfg = quick_cfg()
+    spi, B, S = cfg.replay.samples_per_insert, cfg.learning.batch_size, 2
+    assert serial.counters.env_steps == result.counters.env_steps == 240
+    credit = (240 - cfg.replay.min_size) * spi          # transitions the ratio allows
+    assert serial.counters.updates == int((credit + B) // B)   # its limiter: one batch of slack
+    # each shard's limiter lets sampling run ahead or behind by its error buffer
+    buffer = spi * max(cfg.services.envs_per_actor * cfg.env.episode_length, B) * 2.0
+    assert abs(result.counters.updates * B - credit) <= S * buffer, result.counters.updates

@@ -315,11 +315,12 @@ def test_an_interrupted_and_resumed_run_ends_as_an_uninterrupted_one(tmp_path, k
 @pytest.mark.parametrize("spi", [0.5, 1.6, 4.0])
 def test_serial_trainer_obeys_the_replay_ratio(tmp_path, spi):
     """replay.samples_per_insert is the one replay-ratio knob: the serial trainer samples that many
-    transitions per stored env step (fractional updates carried over between acting batches)."""
+    transitions per stored env step, counted by the rate limiter a replay shard uses."""
     cfg = quick_cfg(f"replay.samples_per_insert={spi}", episodes=16)
     result = train_serial(cfg, tmp_path / "run")
     c = result.counters
     sampled = c.updates * cfg.learning.batch_size
-    # learning starts once the first batch is stored (replay.min_size = 20 = one acting batch)
-    assert sampled / c.env_steps == pytest.approx(spi, abs=cfg.learning.batch_size / c.env_steps)
-    assert c.updates == int(spi * c.env_steps / cfg.learning.batch_size + 1e-9)
+    B, min_size = cfg.learning.batch_size, cfg.replay.min_size      # min_size 20: one acting batch
+    assert sampled / c.env_steps == pytest.approx(spi, abs=(min_size * spi + B) / c.env_steps)
+    # credit = (inserted − min_size)·spi + one batch of slack − sampled, as in a replay shard
+    assert c.updates == int(((c.env_steps - min_size) * spi + B) // B)

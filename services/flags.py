@@ -1,0 +1,65 @@
+"""The service commands' flags, defined without importing Ray or gRPC, so that the ``sagmcs``
+command line builds its one parser tree cheaply (``services.cli``)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+from sagmcs.cli.common import port, positive_float, positive_int
+
+
+def add_security_args(parser) -> None:
+    """--token (default $SAGMCS_TOKEN), --tls-cert and --tls-key for a command that serves the API
+    (``sagmcs serve``, ``sagmcs train``); read them back with :func:`security_from_args`."""
+    parser.add_argument("--token", default=os.environ.get("SAGMCS_TOKEN") or None,
+                        help="require this bearer token on the gRPC API (default $SAGMCS_TOKEN)")
+    parser.add_argument("--tls-cert", metavar="PEM", help="serve the gRPC API over TLS with this "
+                        "certificate chain (with --tls-key)")
+    parser.add_argument("--tls-key", metavar="PEM", help="private key of --tls-cert")
+    parser.add_argument("--insecure", action="store_true", help="allow a non-loopback gRPC bind "
+                        "without --token (refused otherwise)")
+
+
+#: What ``--metrics-port``/``--grpc-port`` given without a number hold: "the config's port"
+#: (``services.metrics_port``, ``services.grpc_port``).
+CONFIG_PORT = -1
+
+
+def add_distributed_train_args(p: argparse.ArgumentParser) -> None:
+    """``sagmcs train``'s flags for training on Ray (refused with --serial)."""
+    group = p.add_argument_group("distributed training (without --serial)")
+    group.add_argument("--num-actors", type=positive_int, help="rollout actors (services.num_actors)")
+    group.add_argument("--envs-per-actor", type=positive_int, help="services.envs_per_actor")
+    group.add_argument("--num-shards", type=positive_int, help="replay shards (services.num_shards)")
+    group.add_argument("--duration", type=positive_float,
+                       help="train for this many seconds instead of --episodes")
+    group.add_argument("--address", help="join a Ray cluster (auto or HOST:PORT) instead of "
+                       "starting one")
+    group.add_argument("--host", help="interface the metrics and gRPC API bind "
+                       "(default services.bind_host)")
+    group.add_argument("--metrics-port", type=port, nargs="?", const=CONFIG_PORT,
+                       help="serve Prometheus metrics on this port (0: a free one; no number: "
+                       "services.metrics_port) while training")
+    group.add_argument("--grpc-port", type=port, nargs="?", const=CONFIG_PORT,
+                       help="serve the gRPC query API on this port (0: a free one; no number: "
+                       "services.grpc_port) while training")
+    add_security_args(group)
+
+
+#: ``sagmcs train`` flags that only distributed training reads (dest names).
+DISTRIBUTED_ONLY = ("num_actors", "envs_per_actor", "num_shards", "duration", "address", "host",
+                    "metrics_port", "grpc_port", "token", "tls_cert", "tls_key", "insecure")
+
+
+def add_serve_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--run-dir", required=True)
+    p.add_argument("--host", default="127.0.0.1", help="interface to bind (default loopback)")
+    p.add_argument("--grpc-port", type=port, default=50051)
+    p.add_argument("--metrics-port", type=port, default=9100)
+    add_security_args(p)
+    p.add_argument("--refresh", type=positive_float, default=2.0,
+                   help="seconds between metric updates")
+
+
+__all__ = ["CONFIG_PORT", "add_security_args", "add_distributed_train_args", "add_serve_args", "DISTRIBUTED_ONLY"]

@@ -1,0 +1,98 @@
+"""Study grids (sagmcs.experiment): the trials of each study, the manifest that makes a grid
+resumable, trial states read from ordinary run directories, and the pooled statistics."""
+
+import json
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from sagmcs.config import ConfigError
+from sagmcs.experiment import STUDIES, Grid
+from sagmcs.experiment.report import pooled_table, to_markdown
+from sagmcs.models import ABLATIONS
+from sagmcs.train.serial import train_serial
+
+QUICK = ("learning.episodes=4", "env.episode_length=10", "replay.min_size=20",
+         "learning.batch_size=8", "eval.episodes=2", "eval.interval_updates=8")
+
+
+def test_studies_cover_the_papers_tables_and_figures():
+    assert [v.label for v in STUDIES["table1"].variants] == ["ms-SDRGN", "DGN", "MAAC", "DQN"]
+    table3 = STUDIES["table3"].variants
+    ablations = {v.label: v.overrides for v in table3[1:]}
+    assert ablations == {f"ms-SDRGN{name}": tuple(f"model.{k}={str(x).lower()}" for k, x in o.items())
+                         for name, o in ABLATIONS.items()}
+    assert STUDIES["fig6"].eval_dropouts == tuple(round(0.1 * i, 1) for i in range(11))
+    fig7 = STUDIES["fig7"].variants
+    assert sorted({v.x for v in fig7}) == [0.5, 1.0, 1.5, 2.0] and len(fig7) == 8
+
+
+def test_trials_are_variant_times_seed_with_their_own_config(tmp_path):
+    grid = Grid.create(tmp_path / "g", "table1", "tiny", 2, QUICK)
+    trials = grid.trials()
+    assert [t.name for t in trials][:3] == ["ms-sdrgn/seed0", "ms-sdrgn/seed1", "dgn/seed0"]
+    assert {t.config.learning.seed for t in trials} == {0, 1}
+    assert trials[2].config.model.kind == "dgn" and trials[0].config.model.kind == "ms_sdrgn"
+    assert all(t.config.learning.episodes == 4 for t in trials)
+    assert json.loads((tmp_path / "g" / "experiment.json").read_text())["study"] == "table1"
+    assert Grid.open(tmp_path / "g").manifest() == grid.manifest()
+
+
+def test_another_experiment_in_the_same_directory_is_refused(tmp_path):
+    Grid.create(tmp_path / "g", "fig6", "tiny", 1, QUICK)
+    assert Grid.create(tmp_path / "g", "fig6", "tiny", 1, QUICK).seeds == 1    # the same: fine
+    with pytest.raises(ConfigError, match="seeds 1 .asked 2."):
+        Grid.create(tmp_path / "g", "fig6", "tiny", 2, QUICK)
+    with pytest.raises(ConfigError, match="unknown study"):
+        Grid.create(tmp_path / "h", "table9", "tiny", 1)
+    with pytest.raises(ConfigError, match="not an experiment directory"):
+        Grid.open(tmp_path / "nothing")
+
+
+def test_trial_states_follow_the_run_directory(tmp_path):
+    grid = Grid.create(tmp_path / "g", "fig6", "tiny", 1, QUICK)
+    first, second = grid.trials()
+    assert first.status().state == "new"
+
+    def stop(row):
+        if row.get("episode", 0) >= 2 and row.get("evaluation") is None:
+            raise KeyboardInterrupt
+
+    train_serial(first.config, first.path, on_progress=stop)
+    status = first.status()
+    assert status.state == "interrupted" and status.episodes == 2 and status.total == 4
+    train_serial(first.config, first.path, resume=True)
+    status = first.status()
+    assert status.state == "done" and status.episodes == 4 and status.best_cfe is not None
+    # a directory that holds another config is not taken for the trial
+    train_serial(first.config, second.path)
+    assert second.status().state == "mismatch" and "comm_dropout" in second.status().detail
+
+
+def test_pooled_statistics_match_scipy():
+    rng = np.random.default_rng(0)
+    keys = ("reward", "cfe", "coverage", "fairness", "energy", "drained_share",
+            "station_visits", "collisions", "r_self", "r_swarm", "r_charge", "r_energy", "shaping")
+
+    def result(loc):
+        return {k: rng.normal(loc, 1.0, 16) for k in keys}
+
+    a0, a1, b0, greedy = result(1.0), result(1.2), result(0.0), result(0.5)
+    table = pooled_table({"A": [(0, a0), (1, a1)], "B": [(0, b0)]}, [("greedy", greedy)])
+    rows = {r["policy"]: r["metrics"]["cfe"] for r in table["rows"]}
+    pooled_a = np.concatenate([a0["cfe"], a1["cfe"]])
+    assert rows["A"]["n"] == 32 and rows["A"]["mean"] == pytest.approx(pooled_a.mean())
+    assert rows["A"]["std"] == pytest.approx(pooled_a.std(ddof=1))
+    half = stats.t.ppf(0.975, 31) * pooled_a.std(ddof=1) / np.sqrt(32)
+    assert rows["A"]["ci95"] == pytest.approx([pooled_a.mean() - half, pooled_a.mean() + half])
+    p = stats.ttest_ind(b0["cfe"], pooled_a, equal_var=False).pvalue
+    assert rows["B"]["p_vs_first"] == pytest.approx(p)
+    p = stats.ttest_ind(pooled_a, greedy["cfe"], equal_var=False).pvalue
+    assert rows["A"]["p_vs_greedy"] == pytest.approx(p)
+    assert [s["seed"] for s in table["per_seed"]["A"]] == [0, 1]
+    assert table["per_seed"]["A"][1]["cfe"] == pytest.approx(a1["cfe"].mean())
+    report = {"title": "t", "preset": "tiny", "seeds": 2, "checkpoint": "best", "episodes": 16,
+              "seed": 1, "tables": [{"eval_dropout": None, **table}], "paper": None,
+              "trials": {}}
+    assert "| A | " in to_markdown(report) and "p " in to_markdown(report)
