@@ -18,7 +18,7 @@ from typing import Any, Callable
 import ray
 
 from sagmcs.config import ConfigError
-from sagmcs.experiment.grid import Grid, Trial
+from sagmcs.experiment.grid import Grid, Trial, trial_lock
 
 #: Seconds a cancelled trial gets to write its final checkpoint.
 CANCEL_GRACE_S = 120.0
@@ -38,7 +38,8 @@ def run_trial(cfg, path: str, resume: bool, threads: int) -> dict[str, Any]:
         pass                          # not the worker's main thread: cancel cannot reach it
     torch.set_num_threads(max(1, int(threads)))
     from sagmcs.train.serial import train_serial
-    result = train_serial(cfg, path, resume=resume)
+    with trial_lock(path):
+        result = train_serial(cfg, path, resume=resume)
     return {"counters": vars(result.counters), "interrupted": result.interrupted,
             "final": result.final, "pid": os.getpid()}
 
@@ -50,8 +51,11 @@ def pending_trials(grid: Grid) -> list[tuple[Trial, bool]]:
         status = trial.status()
         if status.state == "mismatch":
             raise ConfigError(f"trial {trial.name}: {status.detail}")
+        if status.state == "running":
+            raise ConfigError(f"trial {trial.name} is {status.detail} (another experiment run?); "
+                              f"stop that one first")
         if status.state != "done":
-            out.append((trial, status.state == "interrupted"))
+            out.append((trial, status.state == "interrupted"))     # resume from latest.pt
     return out
 
 

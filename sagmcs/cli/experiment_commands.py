@@ -26,7 +26,8 @@ def status_rows(grid, states: dict[str, str] | None = None):
     rows = []
     for t in grid.trials():
         s = t.status()
-        rows.append((t.name, s, (states or {}).get(t.name, s.state) if s.state != "done" else "done"))
+        shown = s.state if s.state == "done" or not states else states.get(t.name, s.state)
+        rows.append((t.name, s, shown))
     return rows
 
 
@@ -38,6 +39,8 @@ def cmd_experiment_status(args) -> int:
         print(json.dumps({**grid.manifest(), "trials": {n: vars(s) for n, s, _ in rows}}))
     else:
         console().print(_status_table(grid, rows))
+        console().print("interrupted: re-run `sagmcs experiment run` with the same arguments "
+                        "to resume")
     return 0
 
 

@@ -5,7 +5,11 @@ directory is refused."""
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import socket
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -16,13 +20,51 @@ from sagmcs.files import atomic_write
 from sagmcs.train.rundir import RunDir, RunDirError, read_jsonl
 
 MANIFEST = "experiment.json"
+#: The file a trial holds while it trains: "host pid".
+LOCK = "trial.lock"
+#: On another host, a lock whose trial wrote records this recently (seconds) counts as running.
+ACTIVE_S = 300.0
+
+
+@contextlib.contextmanager
+def trial_lock(path: str | Path):
+    """Marks the trial in ``path`` as being trained by this process while the block runs."""
+    lock = Path(path) / LOCK
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    lock.write_text(f"{socket.gethostname()} {os.getpid()}\n")
+    try:
+        yield
+    finally:
+        lock.unlink(missing_ok=True)
+
+
+def lock_holder(path: str | Path) -> str | None:
+    """"host pid" of a live process training the trial in ``path``, or None. A lock left by a
+    dead process on this host is stale; on another host the lock counts while the trial's
+    records keep coming."""
+    lock, records = Path(path) / LOCK, Path(path) / "training.jsonl"
+    try:
+        host, pid = lock.read_text().split()
+    except (OSError, ValueError):
+        return None
+    if host == socket.gethostname():
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            return None
+        except (PermissionError, ValueError):
+            pass
+        return f"{host} {pid}"
+    fresh = records.is_file() and time.time() - records.stat().st_mtime < ACTIVE_S
+    return f"{host} {pid}" if fresh else None
 
 
 @dataclass(frozen=True)
 class TrialStatus:
     state: str
-    """new (nothing yet), interrupted (a checkpoint to resume from), done (trained and finally
-    evaluated), mismatch (the directory holds another config)."""
+    """new (nothing yet), interrupted (a checkpoint to resume from), running (a live process holds
+    the trial's lock), done (trained and finally evaluated), mismatch (the directory holds another
+    config)."""
     episodes: int = 0
     total: int = 0
     updates: int = 0
@@ -58,10 +100,17 @@ class Trial:
                       updates=int(last.get("updates", 0)), eval_cfe=cfes[-1] if cfes else None,
                       best_cfe=max(cfes) if cfes else None)
         if run.latest_checkpoint() is None:
-            return TrialStatus("new", **common)
+            holder = lock_holder(self.path)
+            return TrialStatus("running" if holder else "new", **common,
+                               detail=f"trained by {holder}" if holder else "")
         finished = (common["episodes"] >= total and evals
                     and evals[-1]["updates"] == common["updates"])
-        return TrialStatus("done" if finished else "interrupted", **common)
+        if finished:
+            return TrialStatus("done", **common)
+        holder = lock_holder(self.path)
+        if holder is not None:
+            return TrialStatus("running", **common, detail=f"trained by {holder}")
+        return TrialStatus("interrupted", **common)
 
 
 class Grid:
@@ -122,4 +171,4 @@ class Grid:
         return list(self._trials)
 
 
-__all__ = ["Grid", "Trial", "TrialStatus", "MANIFEST"]
+__all__ = ["Grid", "Trial", "TrialStatus", "MANIFEST", "trial_lock", "lock_holder"]

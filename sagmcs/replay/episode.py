@@ -28,6 +28,45 @@ import numpy as np
 from sagmcs.env.physics import NUM_ACTIONS
 
 HIDDEN_DTYPES = ("float16", "float32")
+#: Where an episode array lives: once per episode (the static world), one row per state
+#: t = 0..T, or one row per transition t = 0..T−1.
+WORLD, STATE, STEP = "world", "state", "step"
+
+
+@dataclass(frozen=True)
+class EpisodeField:
+    name: str
+    per: str                      # WORLD, STATE or STEP
+    shape: tuple[int, ...]        # without the leading T+1 or T rows
+    dtype: np.dtype
+
+
+def episode_fields(env_cfg, hidden_size: int = 0, hidden_dtype="float16") -> tuple[EpisodeField, ...]:
+    """The one table of a compact episode's arrays (name, where, shape, dtype) for an env config:
+    what the collector records, the replay stores and checks."""
+    c, U = env_cfg, env_cfg.num_uavs
+    L, R, Ls = c.map_size, c.r_obs, c.satellite_size
+    P = L + 2 * R
+    f64, f32 = np.dtype(np.float64), np.dtype(np.float32)
+    fields = [
+        EpisodeField("poi_xy", WORLD, (c.num_pois, 2), f64),
+        EpisodeField("poi_data", WORLD, (c.num_pois,), f64),
+        EpisodeField("station_xy", WORLD, (c.num_stations, 2), f64),
+        EpisodeField("obstacle_grid", WORLD, (L, L), np.dtype(bool)),
+        EpisodeField("local_static", WORLD, (2, P, P), f32),
+        EpisodeField("satellite_static", WORLD, (2, Ls, Ls), f32),
+        EpisodeField("uav_xy", STATE, (U, 2), f64),
+        EpisodeField("uav_v", STATE, (U, 2), f64),
+        EpisodeField("battery", STATE, (U,), f32),
+        EpisodeField("sat_cell", STATE, (U, 2), np.dtype(np.int16)),
+        EpisodeField("adjacency", STATE, ((U * U + 7) // 8,), np.dtype(np.uint8)),
+        EpisodeField("actions", STEP, (U,), np.dtype(np.int8)),
+        EpisodeField("rewards", STEP, (U,), f32),
+    ]
+    if hidden_size:
+        fields.append(EpisodeField("hidden", STATE, (U, int(hidden_size)),
+                                   hidden_dtype_of(hidden_dtype)))
+    return tuple(fields)
 
 
 def hidden_dtype_of(name) -> np.dtype:
@@ -131,19 +170,14 @@ class EpisodeCollector:
     # ------------------------------------------------------------------ recording
     def start(self, info: dict, hidden: np.ndarray | None = None) -> None:
         """Call right after ``env.reset()`` with its info and the initial hidden states."""
-        E, U, T, H = self.num_envs, self.num_uavs, self.max_steps, self.hidden_size
+        E, T, H = self.num_envs, self.max_steps, self.hidden_size
         state = self.env.state
         self._world = self.env.world
         self._t0 = state.t
         self._n = 0
-        self._xy = np.empty((E, T + 1, U, 2), np.float64)
-        self._v = np.empty((E, T + 1, U, 2), np.float64)
-        self._battery = np.empty((E, T + 1, U), np.float32)
-        self._sat = np.empty((E, T + 1, U, 2), np.int16)
-        self._adj = np.empty((E, T + 1, (U * U + 7) // 8), np.uint8)
-        self._actions = np.empty((E, T, U), np.int8)
-        self._rewards = np.empty((E, T, U), np.float32)
-        self._hidden = np.empty((E, T + 1, U, H), self.hidden_dtype) if H else None
+        self._fields = episode_fields(self.env.cfg, H, self.hidden_dtype)
+        self._arrays = {f.name: np.empty((E, T + (f.per == STATE)) + f.shape, f.dtype)
+                        for f in self._fields if f.per != WORLD}
         self._record(0, state, info, hidden, "start")
         self._active = True
 
@@ -173,8 +207,8 @@ class EpisodeCollector:
         if reward.shape != (E, U):
             raise ValueError(f"reward: expected shape {(E, U)} (num_envs, num_uavs), got {reward.shape}")
         t = self._n
-        self._actions[:, t] = actions
-        self._rewards[:, t] = reward
+        self._arrays["actions"][:, t] = actions
+        self._arrays["rewards"][:, t] = reward
         self._record(t + 1, state, info, next_hidden, "add")
         self._n += 1
 
@@ -189,18 +223,12 @@ class EpisodeCollector:
         n, w = self._n, self._world
         episodes = []
         for e in range(self.num_envs):
-            episodes.append(Episode(
-                poi_xy=w.poi_xy[e].copy(), poi_data=w.poi_data[e].copy(),
-                station_xy=w.station_xy[e].copy(), obstacle_grid=w.obstacle_grid[e].copy(),
-                local_static=w.local_static[e].copy(), satellite_static=w.satellite_static[e].copy(),
-                uav_xy=self._xy[e, :n + 1].copy(), uav_v=self._v[e, :n + 1].copy(),
-                battery=self._battery[e, :n + 1].copy(), sat_cell=self._sat[e, :n + 1].copy(),
-                adjacency=self._adj[e, :n + 1].copy(), actions=self._actions[e, :n].copy(),
-                rewards=self._rewards[e, :n].copy(),
-                hidden=None if self._hidden is None else self._hidden[e, :n + 1].copy(),
-                weights_version=int(weights_version)))
+            world = {f.name: getattr(w, f.name)[e].copy() for f in self._fields if f.per == WORLD}
+            rows = {f.name: self._arrays[f.name][e, :n + (f.per == STATE)].copy()
+                    for f in self._fields if f.per != WORLD}
+            episodes.append(Episode(**world, **rows, weights_version=int(weights_version)))
         self._active = False
-        self._hidden = self._xy = self._v = None
+        self._arrays = {}
         return episodes
 
     # ------------------------------------------------------------------ internals
@@ -221,9 +249,10 @@ class EpisodeCollector:
             if hidden.shape != (E, U, H):
                 raise ValueError(f"{what}: hidden states: expected shape {(E, U, H)} "
                                  f"(num_envs, num_uavs, hidden_size), got {hidden.shape}")
-            self._hidden[:, i] = to_hidden(hidden, self.hidden_dtype, what)
-        self._xy[:, i] = state.uav_xy
-        self._v[:, i] = state.uav_v
-        self._battery[:, i] = state.battery
-        self._sat[:, i] = state.sat_cell
-        self._adj[:, i] = pack_adjacency(adj)
+            self._arrays["hidden"][:, i] = to_hidden(hidden, self.hidden_dtype, what)
+        a = self._arrays
+        a["uav_xy"][:, i] = state.uav_xy
+        a["uav_v"][:, i] = state.uav_v
+        a["battery"][:, i] = state.battery
+        a["sat_cell"][:, i] = state.sat_cell
+        a["adjacency"][:, i] = pack_adjacency(adj)

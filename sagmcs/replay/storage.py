@@ -22,7 +22,8 @@ import numpy as np
 from sagmcs.config import Config, EnvConfig
 from sagmcs.env.observe import State, observe
 from sagmcs.env.world import World
-from sagmcs.replay.episode import Episode, hidden_dtype_of, to_hidden, unpack_adjacency
+from sagmcs.replay.episode import (STATE, STEP, WORLD, Episode, episode_fields, hidden_dtype_of,
+                                   to_hidden, unpack_adjacency)
 
 OBS_KEYS = ("local", "satellite", "satellite_cell", "self")
 
@@ -92,19 +93,11 @@ class CompactReplay:
         self._adj_bytes = (U * U + 7) // 8
 
         # Step ring: row r = one transition (state t, action t, reward t).
-        self._rows = {
-            "uav_xy": np.empty((N, U, 2), np.float64),
-            "uav_v": np.empty((N, U, 2), np.float64),
-            "battery": np.empty((N, U), np.float32),
-            "sat_cell": np.empty((N, U, 2), np.int16),
-            "adjacency": np.empty((N, self._adj_bytes), np.uint8),
-            "actions": np.empty((N, U), np.int8),
-            "rewards": np.empty((N, U), np.float32),
-            "slot": np.empty(N, np.int32),       # episode slot of the row
-            "t": np.empty(N, np.int32),          # step index within its episode
-        }
-        if H:
-            self._rows["hidden"] = np.empty((N, U, H), self.hidden_dtype)
+        self._fields = episode_fields(c, H, self.hidden_dtype)
+        self._rows = {f.name: np.empty((N,) + f.shape, f.dtype)
+                      for f in self._fields if f.per != WORLD}
+        self._rows["slot"] = np.empty(N, np.int32)       # episode slot of the row
+        self._rows["t"] = np.empty(N, np.int32)          # step index within its episode
 
         # Slot pool: static world + final state + bookkeeping of each live episode.
         self._num_slots = 0
@@ -170,29 +163,22 @@ class CompactReplay:
             self._grow_slots(2 * self._num_slots)
         slot = self._free.pop()
         s = self._slots
-        for name in ("poi_xy", "poi_data", "station_xy", "obstacle_grid", "local_static",
-                     "satellite_static"):
-            s[name][slot] = getattr(episode, name)
-        s["final_xy"][slot] = episode.uav_xy[n]
-        s["final_v"][slot] = episode.uav_v[n]
-        s["final_battery"][slot] = episode.battery[n]
-        s["final_sat_cell"][slot] = episode.sat_cell[n]
-        s["final_adjacency"][slot] = episode.adjacency[n]
+        hidden = episode.hidden
+        if self.hidden_size and hidden.dtype != self.hidden_dtype:
+            hidden = to_hidden(hidden, self.hidden_dtype, "add")
+        cols = {f.name: hidden if f.name == "hidden" else getattr(episode, f.name)
+                for f in self._fields}
+        for f in self._fields:
+            if f.per == WORLD:
+                s[f.name][slot] = cols[f.name]
+            elif f.per == STATE:
+                s[f"final_{f.name}"][slot] = cols[f.name][n]
         s["length"][slot] = n
         s["weights_version"][slot] = episode.weights_version
         s["episode_id"][slot] = self._episodes_added
-        hidden = None
-        if self.hidden_size:
-            hidden = episode.hidden
-            if hidden.dtype != self.hidden_dtype:
-                hidden = to_hidden(hidden, self.hidden_dtype, "add")
-            s["final_hidden"][slot] = hidden[n]
 
         start = (self._head + self._used) % self.capacity
         first = min(n, self.capacity - start)
-        cols = {"uav_xy": episode.uav_xy, "uav_v": episode.uav_v, "battery": episode.battery,
-                "sat_cell": episode.sat_cell, "adjacency": episode.adjacency,
-                "actions": episode.actions, "rewards": episode.rewards, "hidden": hidden}
         for name, arr in self._rows.items():
             if name == "slot":
                 src = np.full(n, slot, np.int32)
@@ -216,20 +202,10 @@ class CompactReplay:
         self._free.append(slot)
 
     def _grow_slots(self, num: int) -> None:
-        c, U, H = self.cfg, self.cfg.num_uavs, self.hidden_size
-        L, R, Ls = c.map_size, c.r_obs, c.satellite_size
-        P = L + 2 * R
-        spec = {
-            "poi_xy": ((c.num_pois, 2), np.float64), "poi_data": ((c.num_pois,), np.float64),
-            "station_xy": ((c.num_stations, 2), np.float64), "obstacle_grid": ((L, L), bool),
-            "local_static": ((2, P, P), np.float32), "satellite_static": ((2, Ls, Ls), np.float32),
-            "final_xy": ((U, 2), np.float64), "final_v": ((U, 2), np.float64),
-            "final_battery": ((U,), np.float32), "final_sat_cell": ((U, 2), np.int16),
-            "final_adjacency": ((self._adj_bytes,), np.uint8),
-            "length": ((), np.int64), "weights_version": ((), np.int64), "episode_id": ((), np.int64),
-        }
-        if H:
-            spec["final_hidden"] = ((U, H), self.hidden_dtype)
+        # per slot: the static world, the final state (row T of each state field) and bookkeeping
+        spec = {f.name if f.per == WORLD else f"final_{f.name}": (f.shape, f.dtype)
+                for f in self._fields if f.per != STEP}
+        spec.update(length=((), np.int64), weights_version=((), np.int64), episode_id=((), np.int64))
         old, new = self._num_slots, num
         grown = {}
         for name, (shape, dtype) in spec.items():
@@ -249,22 +225,15 @@ class CompactReplay:
     def _check_episode(self, ep) -> None:
         if not isinstance(ep, Episode):
             raise ValueError(f"add: expected an Episode, got {type(ep).__name__}")
-        c, U, H = self.cfg, self.cfg.num_uavs, self.hidden_size
+        U, H = self.cfg.num_uavs, self.hidden_size
         n = ep.actions.shape[0] if getattr(ep.actions, "ndim", 0) >= 1 else -1
         if n < 1:
             raise ValueError(f"add: an episode needs at least one transition, got actions of shape "
                              f"{np.shape(ep.actions)}")
         if n > self.capacity:
             raise ValueError(f"add: the episode has {n} steps but the capacity is {self.capacity}")
-        L, R, Ls = c.map_size, c.r_obs, c.satellite_size
-        P = L + 2 * R
-        expect = {
-            "poi_xy": (c.num_pois, 2), "poi_data": (c.num_pois,), "station_xy": (c.num_stations, 2),
-            "obstacle_grid": (L, L), "local_static": (2, P, P), "satellite_static": (2, Ls, Ls),
-            "uav_xy": (n + 1, U, 2), "uav_v": (n + 1, U, 2), "battery": (n + 1, U),
-            "sat_cell": (n + 1, U, 2), "adjacency": (n + 1, self._adj_bytes),
-            "actions": (n, U), "rewards": (n, U),
-        }
+        expect = {f.name: {WORLD: (), STATE: (n + 1,), STEP: (n,)}[f.per] + f.shape
+                  for f in self._fields if f.name != "hidden"}
         for name, shape in expect.items():
             got = np.shape(getattr(ep, name))
             if got != shape:
@@ -325,17 +294,17 @@ class CompactReplay:
         nxt = (rows + steps) % self.capacity
         fin = slot[last]
 
-        def pair(row_name, final_name):
-            cur = R[row_name][rows]
-            nx = R[row_name][nxt]
-            nx[last] = S[final_name][fin]
+        def pair(name):
+            cur = R[name][rows]
+            nx = R[name][nxt]
+            nx[last] = S[f"final_{name}"][fin]
             return cur, nx
 
-        xy, nxy = pair("uav_xy", "final_xy")
-        v, nv = pair("uav_v", "final_v")
-        bat, nbat = pair("battery", "final_battery")
-        sat, nsat = pair("sat_cell", "final_sat_cell")
-        adj, nadj = pair("adjacency", "final_adjacency")
+        xy, nxy = pair("uav_xy")
+        v, nv = pair("uav_v")
+        bat, nbat = pair("battery")
+        sat, nsat = pair("sat_cell")
+        adj, nadj = pair("adjacency")
 
         both = State(uav_xy=np.concatenate([xy, nxy]), uav_v=np.concatenate([v, nv]),
                      battery=np.concatenate([bat, nbat]).astype(np.float64),
@@ -346,7 +315,7 @@ class CompactReplay:
 
         hidden = next_hidden = None
         if self.hidden_size:
-            h, nh = pair("hidden", "final_hidden")
+            h, nh = pair("hidden")
             hidden, next_hidden = h.astype(np.float32), nh.astype(np.float32)
         return {
             "obs": obs, "next_obs": next_obs,

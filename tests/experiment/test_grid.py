@@ -2,6 +2,9 @@
 resumable, trial states read from ordinary run directories, and the pooled statistics."""
 
 import json
+import socket
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -9,6 +12,7 @@ from scipy import stats
 
 from sagmcs.config import ConfigError
 from sagmcs.experiment import STUDIES, Grid
+from sagmcs.experiment.grid import trial_lock
 from sagmcs.experiment.report import pooled_table, to_markdown
 from sagmcs.models import ABLATIONS
 from sagmcs.train.serial import train_serial
@@ -62,6 +66,13 @@ def test_trial_states_follow_the_run_directory(tmp_path):
     train_serial(first.config, first.path, on_progress=stop)
     status = first.status()
     assert status.state == "interrupted" and status.episodes == 2 and status.total == 4
+    with trial_lock(first.path):                   # another process trains it now
+        assert first.status().state == "running"
+    assert first.status().state == "interrupted"
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True).stdout.strip()
+    (first.path / "trial.lock").write_text(f"{socket.gethostname()} {dead}\n")
+    assert first.status().state == "interrupted"   # a lock left by a dead process is stale
     train_serial(first.config, first.path, resume=True)
     status = first.status()
     assert status.state == "done" and status.episodes == 4 and status.best_cfe is not None

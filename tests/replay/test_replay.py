@@ -376,3 +376,26 @@ def test_one_step_sampling_has_no_discount_and_n_step_is_checked():
     for bad in (0, 1.5, -2):
         with pytest.raises(ValueError, match="n_step"):
             replay.sample(8, 0, n_step=bad)
+
+
+def test_one_table_describes_collected_and_stored_episodes():
+    """episode_fields is the one (name, where, shape, dtype) table: a collected episode has
+    exactly its arrays, and the replay's ring and slots are built from it."""
+    from sagmcs.config import load_config
+    from sagmcs.env.batched import SagMcsEnv
+    from sagmcs.policies import RandomPolicy
+    from sagmcs.replay import CompactReplay
+    from sagmcs.replay.episode import STATE, STEP, WORLD, episode_fields
+    from sagmcs.rollout import play_episodes
+    cfg = load_config("tiny", ["env.episode_length=6"])
+    env = SagMcsEnv(cfg.env, cfg.reward, num_envs=2, seed=0)
+    episodes, _ = play_episodes(env, RandomPolicy(env, seed=0), 3, hidden_size=4)
+    fields = episode_fields(cfg.env, 4)
+    T = 6
+    for f in fields:
+        arr = getattr(episodes[0], f.name)
+        assert arr.shape == {WORLD: (), STATE: (T + 1,), STEP: (T,)}[f.per] + f.shape, f.name
+        assert arr.dtype == f.dtype, f.name
+    replay = CompactReplay(cfg.env, 20, 4)
+    assert set(replay._rows) == {f.name for f in fields if f.per != WORLD} | {"slot", "t"}
+    assert {f"final_{f.name}" for f in fields if f.per == STATE} <= set(replay._slots)
