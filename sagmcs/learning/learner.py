@@ -57,6 +57,21 @@ def _q_stats(q: torch.Tensor, actions: torch.Tensor, y: torch.Tensor) -> dict[st
             "td_abs_mean": float(td.mean()), "td_abs_max": float(td.max())}
 
 
+def adam(params, lr: float) -> torch.optim.Adam:
+    """Adam with the fused kernel (one pass over all parameters: about 7 % more updates/s on
+    the small preset's learner than the per-parameter loop, docs/benchmarks.md); same maths."""
+    return torch.optim.Adam(params, lr=lr, fused=True)
+
+
+def load_optimizer(optimizer: torch.optim.Optimizer, state: dict[str, Any]) -> None:
+    """Loads a stored optimizer state and keeps this optimizer's kernel choice (states written
+    before the fused kernel would otherwise turn it off)."""
+    fused = [group.get("fused") for group in optimizer.param_groups]
+    optimizer.load_state_dict(state)
+    for group, flag in zip(optimizer.param_groups, fused):
+        group["fused"] = flag
+
+
 def _autocast(cfg: Config):
     return torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.learning.precision == "bf16")
 
@@ -71,7 +86,7 @@ class QLearner(Learner):
         self.soft = cfg.model.soft and cfg.model.kind == "ms_sdrgn"
         self.model = build_model(cfg.model, cfg.env)
         self.target = copy.deepcopy(self.model).requires_grad_(False)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=ln.lr)
+        self.optimizer = adam(self.model.parameters(), ln.lr)
         self.alpha = torch.nn.Parameter(torch.tensor(float(ln.alpha_init)))
         self.alpha_optimizer = torch.optim.Adam([self.alpha], lr=ln.alpha_lr)
         self.entropy_target = losses.target_entropy(NUM_ACTIONS, ln.target_entropy_fraction)
@@ -141,7 +156,7 @@ class QLearner(Learner):
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.model.load_state_dict(state["model"])
         self.target.load_state_dict(state["target"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        load_optimizer(self.optimizer, state["optimizer"])
         with torch.no_grad():
             self.alpha.copy_(state["alpha"])
         self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
@@ -161,7 +176,7 @@ class MaacLearner(Learner):
         ln = cfg.learning
         self.model = build_model(cfg.model, cfg.env)
         self.target = copy.deepcopy(self.model).requires_grad_(False)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=ln.lr)
+        self.optimizer = adam(self.model.parameters(), ln.lr)
         self.alpha_value = float(ln.alpha_init)
         self.updates = 0
 
@@ -206,7 +221,7 @@ class MaacLearner(Learner):
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.model.load_state_dict(state["model"])
         self.target.load_state_dict(state["target"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        load_optimizer(self.optimizer, state["optimizer"])
         self.updates = int(state["updates"])
 
     @property

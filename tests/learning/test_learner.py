@@ -150,3 +150,18 @@ def test_alpha_is_fixed_without_soft_q_and_learned_with_it(name):
         if name != "maac":
             assert torch.equal(learner.alpha.detach(), torch.tensor(float(alpha0)))
             assert not learner.alpha_optimizer.state_dict()["state"]   # never stepped
+
+
+def test_optimizer_is_fused_and_stays_fused_after_loading_an_old_state():
+    import torch
+
+    from sagmcs.learning.learner import adam, load_optimizer
+    params = [torch.nn.Parameter(torch.ones(3))]
+    old = torch.optim.Adam(params, lr=1e-3)                  # a state written before fused Adam
+    params[0].grad = torch.ones(3)
+    old.step()
+    new = adam(params, 1e-3)
+    load_optimizer(new, old.state_dict())
+    assert new.param_groups[0]["fused"] is True
+    assert torch.equal(new.state[params[0]]["exp_avg"], old.state[params[0]]["exp_avg"])
+    new.step()                                               # the fused kernel runs on it
