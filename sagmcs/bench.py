@@ -140,6 +140,9 @@ def bench_learner(cfg: Config, seconds: float = 3.0) -> dict[str, float]:
             learner.update(batch)
         flops = counter.get_total_flops()
         per_update = _time(lambda: learner.update(batch), seconds)
+        out["device"] = str(learner.device)
+        if learner.device.type == "cuda":
+            out["gpu"] = torch.cuda.get_device_name(learner.device)
         out[f"{name}_updates_per_s"] = 1.0 / per_update
         out[f"{name}_gflops"] = flops / per_update / 1e9
         out["gflop_per_update"] = flops / 1e9

@@ -150,7 +150,8 @@ def build_service(cfg: Config, run: RunDir, num_actors: int, num_shards: int, re
     store = WeightsStore.remote()
     shards = [Component(f"shard-{i}", lambda i=i: ReplayShard.remote(
         cfg, i, capacity, hidden, min_size, spi, error_buffer, seed=ln.seed)) for i in range(S)]
-    learner = Component("learner", lambda: LearnerActor.remote(
+    gpus = learner_gpus(cfg)
+    learner = Component("learner", lambda: LearnerActor.options(num_gpus=gpus).remote(
         cfg, str(run.path), store, [s.handle for s in shards],
         publish_every or max(1, round(cfg.updates_per_episode)),
         resume or run.latest_checkpoint() is not None))    # a re-created learner resumes
@@ -162,6 +163,15 @@ def build_service(cfg: Config, run: RunDir, num_actors: int, num_shards: int, re
     for c, pid in zip(components, ray.get([c.handle.pid.remote() for c in components])):
         c.seen(pid)
     return service
+
+
+def learner_gpus(cfg: Config) -> int:
+    """GPUs the learner actor asks Ray for: 1 for ``learning.device=cuda``, and for ``auto`` when
+    the cluster has one; 0 otherwise (rollout actors and the evaluator always act on CPU)."""
+    have = ray.cluster_resources().get("GPU", 0)
+    if cfg.learning.device == "cuda" and have < 1:
+        raise ValueError("learning.device: cuda, but the Ray cluster has no GPU; use auto or cpu")
+    return 1 if cfg.learning.device == "cuda" or (cfg.learning.device == "auto" and have >= 1) else 0
 
 
 @contextlib.contextmanager
@@ -274,7 +284,7 @@ def _progress_bar(total: int | None, disabled: bool):
 
 
 __all__ = ["train_distributed", "DistributedResult", "TrainingFailed", "start_ray", "main",
-           "run_from_args", "build_service"]
+           "run_from_args", "build_service", "learner_gpus"]
 
 
 if __name__ == "__main__":

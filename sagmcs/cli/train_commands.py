@@ -232,6 +232,8 @@ def cmd_bench_inference(args) -> int:
 
 def cmd_bench_learner(args) -> int:
     from sagmcs.bench import bench_learner, machine_info
+    if args.device is not None:
+        args.set = (args.set or []) + [f"learning.device={args.device}"]
     cfg = config_from_args(args)
     report = {"preset": cfg.preset, "model": cfg.model.kind, **machine_info(),
               **bench_learner(cfg, seconds=args.seconds)}
@@ -264,5 +266,7 @@ def add_bench_parsers(bench) -> None:
         if name == "learner":
             p.add_argument("--seconds", type=positive_float, default=3.0,
                            help="timed seconds per precision")
+            p.add_argument("--device", choices=["auto", "cpu", "cuda"],
+                           help="learning.device (default: the config's, auto)")
         p.add_argument("--json", action="store_true")
         p.set_defaults(func=func)

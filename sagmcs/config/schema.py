@@ -228,7 +228,11 @@ class LearningConfig:
     reward_scale: float = 1.0
     """Rewards are multiplied by this in the loss (targets keep a CPU-friendly magnitude)."""
     precision: str = "fp32"
-    """Learner arithmetic: fp32 (the reference) or bf16 (CPU autocast for the networks)."""
+    """Learner arithmetic: fp32 (the reference) or bf16 (autocast for the networks: AMX on CPU,
+    tensor cores on a GPU)."""
+    device: str = "auto"
+    """Where the learner's networks and batches live: auto (cuda when torch sees a GPU, else
+    cpu), cpu or cuda. Acting and evaluation stay on CPU."""
     n_step: int = 1
     """Steps of reward summed before bootstrapping (n-step returns, as in Ape-X/R2D2; 1 = the
     paper's one-step target). Uncorrected: the intermediate steps' entropy terms are left out."""

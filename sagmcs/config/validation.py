@@ -103,6 +103,8 @@ def validate(cfg: Config) -> None:
         _positive_int(ln, "learning", name)
     _check(ln.precision in ("fp32", "bf16"), "learning.precision",
            f"must be fp32 or bf16, got {ln.precision!r}")
+    _check(ln.device in ("auto", "cpu", "cuda"), "learning.device",
+           f"must be auto, cpu or cuda, got {ln.device!r}")
     for name in ("target_entropy_fraction", "epsilon_start", "epsilon_end", "epsilon_soft_floor",
                  "epsilon_decay_fraction", "explore_to_station_below", "demo_margin_below"):
         _fraction(ln, "learning", name)

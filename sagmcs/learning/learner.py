@@ -24,27 +24,50 @@ from sagmcs.models import build_model, obs_to_torch
 GRAD_CLIP = 10.0
 
 
-def _tensors(batch: dict[str, Any]):
+def learner_device(name: str) -> torch.device:
+    """``learning.device`` as a torch device; ``cuda`` without a GPU is a one-line error."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("learning.device: cuda, but torch sees no GPU here (torch "
+                         f"{torch.__version__}); use auto or cpu")
+    return torch.device(name)
+
+
+def _to(array, device: torch.device, dtype=None) -> torch.Tensor:
+    """A host array on ``device``: through pinned memory and a non-blocking copy on a GPU."""
+    t = torch.from_numpy(np.ascontiguousarray(array))
+    if dtype is not None:
+        t = t.to(dtype)
+    if device.type == "cpu":
+        return t
+    return t.pin_memory().to(device, non_blocking=True)
+
+
+def _tensors(batch: dict[str, Any], device: torch.device = torch.device("cpu")):
     """(inputs, hidden, next inputs, next hidden, actions, rewards, done) of a replay batch."""
-    inp, hidden = _inputs(batch)
-    next_inp, next_hidden = _inputs(batch, "next_")
-    return (inp, hidden, next_inp, next_hidden, torch.from_numpy(batch["actions"]).long(),
-            torch.from_numpy(batch["rewards"]).float(), torch.from_numpy(batch["done"]).bool())
+    inp, hidden = _inputs(batch, "", device)
+    next_inp, next_hidden = _inputs(batch, "next_", device)
+    return (inp, hidden, next_inp, next_hidden, _to(batch["actions"], device, torch.long),
+            _to(batch["rewards"], device, torch.float32), _to(batch["done"], device, torch.bool))
 
 
-def _discount(batch: dict[str, Any], gamma: float):
+def _discount(batch: dict[str, Any], gamma: float, device: torch.device = torch.device("cpu")):
     """γ for 1-step batches, else the batch's per-sample γ^k (B, 1) of its n-step transitions."""
     if "discount" not in batch:
         return gamma
-    return torch.from_numpy(np.asarray(batch["discount"], np.float32))[:, None]
+    return _to(np.asarray(batch["discount"], np.float32), device)[:, None]
 
 
-def _inputs(batch: dict[str, Any], prefix: str = ""):
+def _inputs(batch: dict[str, Any], prefix: str, device: torch.device):
     obs = batch[f"{prefix}obs"]
-    inp = obs_to_torch(obs, batch[f"{prefix}adjacency"])
-    key = "next_hidden" if prefix else "hidden"
-    hidden = batch.get(key)
-    return inp, (torch.from_numpy(np.ascontiguousarray(hidden)) if hidden is not None else None)
+    if device.type == "cpu":
+        inp = obs_to_torch(obs, batch[f"{prefix}adjacency"])
+    else:
+        inp = {k: v.pin_memory().to(device, non_blocking=True)
+               for k, v in obs_to_torch(obs, batch[f"{prefix}adjacency"]).items()}
+    hidden = batch.get("next_hidden" if prefix else "hidden")
+    return inp, (_to(hidden, device) if hidden is not None else None)
 
 
 def _q_stats(q: torch.Tensor, actions: torch.Tensor, y: torch.Tensor) -> dict[str, float]:
@@ -72,8 +95,9 @@ def load_optimizer(optimizer: torch.optim.Optimizer, state: dict[str, Any]) -> N
         group["fused"] = flag
 
 
-def _autocast(cfg: Config):
-    return torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.learning.precision == "bf16")
+def _autocast(cfg: Config, device: torch.device = torch.device("cpu")):
+    return torch.autocast(device.type, dtype=torch.bfloat16,
+                          enabled=cfg.learning.precision == "bf16")
 
 
 class QLearner(Learner):
@@ -84,27 +108,28 @@ class QLearner(Learner):
         self.cfg = cfg
         ln = cfg.learning
         self.soft = cfg.model.soft and cfg.model.kind == "ms_sdrgn"
-        self.model = build_model(cfg.model, cfg.env)
+        self.device = learner_device(ln.device)
+        self.model = build_model(cfg.model, cfg.env).to(self.device)
         self.target = copy.deepcopy(self.model).requires_grad_(False)
         self.optimizer = adam(self.model.parameters(), ln.lr)
-        self.alpha = torch.nn.Parameter(torch.tensor(float(ln.alpha_init)))
+        self.alpha = torch.nn.Parameter(torch.tensor(float(ln.alpha_init), device=self.device))
         self.alpha_optimizer = torch.optim.Adam([self.alpha], lr=ln.alpha_lr)
         self.entropy_target = losses.target_entropy(NUM_ACTIONS, ln.target_entropy_fraction)
         self.updates = 0
 
     def update(self, batch: dict[str, Any]) -> dict[str, float]:
         ln = self.cfg.learning
-        inp, hidden, next_inp, next_hidden, actions, rewards, done = _tensors(batch)
+        inp, hidden, next_inp, next_hidden, actions, rewards, done = _tensors(batch, self.device)
         rewards = rewards * ln.reward_scale
 
-        with _autocast(self.cfg):
+        with _autocast(self.cfg, self.device):
             q, _ = self.model(inp, hidden)
             with torch.no_grad():
                 next_q, _ = self.target(next_inp, next_hidden)
         q, next_q = q.float(), next_q.float()
         with torch.no_grad():
             alpha = self.alpha.detach()
-            gamma = _discount(batch, ln.gamma)
+            gamma = _discount(batch, ln.gamma, self.device)
             if self.soft:
                 y = losses.soft_q_target(rewards, next_q, alpha, gamma, done)
             else:
@@ -138,7 +163,7 @@ class QLearner(Learner):
         ln = self.cfg.learning
         if ln.demo_margin <= 0 or "demo" not in batch:
             return None
-        demo = torch.from_numpy(np.asarray(batch["demo"], dtype=bool))[:, None]
+        demo = _to(np.asarray(batch["demo"], dtype=bool), self.device)[:, None]
         battery = inp["self"][..., 4]
         mask = demo & (battery < ln.demo_margin_below) if ln.demo_margin_below < 1 else \
             demo.expand_as(battery)
@@ -146,7 +171,7 @@ class QLearner(Learner):
 
     # ------------------------------------------------------------------ weights and state
     def policy_weights(self) -> dict[str, torch.Tensor]:
-        return {k: v.detach().clone() for k, v in self.model.state_dict().items()}
+        return {k: v.detach().to("cpu", copy=True) for k, v in self.model.state_dict().items()}
 
     def state_dict(self) -> dict[str, Any]:
         return {"model": self.model.state_dict(), "target": self.target.state_dict(),
@@ -174,7 +199,8 @@ class MaacLearner(Learner):
     def __init__(self, cfg: Config):
         self.cfg = cfg
         ln = cfg.learning
-        self.model = build_model(cfg.model, cfg.env)
+        self.device = learner_device(ln.device)
+        self.model = build_model(cfg.model, cfg.env).to(self.device)
         self.target = copy.deepcopy(self.model).requires_grad_(False)
         self.optimizer = adam(self.model.parameters(), ln.lr)
         self.alpha_value = float(ln.alpha_init)
@@ -182,21 +208,22 @@ class MaacLearner(Learner):
 
     def update(self, batch: dict[str, Any]) -> dict[str, float]:
         ln = self.cfg.learning
-        inp, _, next_inp, _, actions, rewards, done = _tensors(batch)
+        inp, _, next_inp, _, actions, rewards, done = _tensors(batch, self.device)
         rewards = rewards * ln.reward_scale
 
-        with torch.no_grad(), _autocast(self.cfg):
+        with torch.no_grad(), _autocast(self.cfg, self.device):
             next_logits = self.target.actor(next_inp).float()
             next_actions = torch.distributions.Categorical(logits=next_logits).sample()
             next_q = self.target.critic(next_inp, next_actions).float()
         y = losses.maac_critic_target(rewards, next_q, next_logits, next_actions,
-                                      self.alpha_value, _discount(batch, ln.gamma), done)
-        with _autocast(self.cfg):
+                                      self.alpha_value, _discount(batch, ln.gamma, self.device),
+                                      done)
+        with _autocast(self.cfg, self.device):
             q_all = self.model.critic(inp, actions).float()
             logits = self.model.actor(inp).float()
         critic_loss = losses.q_loss(q_all, actions, y)
         policy_actions = torch.distributions.Categorical(logits=logits.detach()).sample()
-        with torch.no_grad(), _autocast(self.cfg):
+        with torch.no_grad(), _autocast(self.cfg, self.device):
             q_policy = self.model.critic(inp, policy_actions).float()
         actor_loss = losses.maac_actor_loss(logits, q_policy, policy_actions, self.alpha_value)
 
@@ -212,7 +239,7 @@ class MaacLearner(Learner):
                 "grad_norm": float(grad_norm), **_q_stats(q_all.detach(), actions, y.detach())}
 
     def policy_weights(self) -> dict[str, torch.Tensor]:
-        return {k: v.detach().clone() for k, v in self.model.state_dict().items()}
+        return {k: v.detach().to("cpu", copy=True) for k, v in self.model.state_dict().items()}
 
     def state_dict(self) -> dict[str, Any]:
         return {"model": self.model.state_dict(), "target": self.target.state_dict(),

@@ -165,3 +165,39 @@ def test_optimizer_is_fused_and_stays_fused_after_loading_an_old_state():
     assert new.param_groups[0]["fused"] is True
     assert torch.equal(new.state[params[0]]["exp_avg"], old.state[params[0]]["exp_avg"])
     new.step()                                               # the fused kernel runs on it
+
+
+def test_learner_device_choice():
+    import torch
+
+    from sagmcs.config import ConfigError, load_config
+    from sagmcs.learning.learner import learner_device
+    assert learner_device("cpu").type == "cpu"
+    assert learner_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="no GPU"):
+            learner_device("cuda")
+    with pytest.raises(ConfigError, match="learning.device"):
+        load_config("tiny", ["learning.device=tpu"])
+
+
+@pytest.mark.skipif(not __import__("torch").cuda.is_available(),
+                    reason="no CUDA GPU on this machine (the learner's GPU path runs where one is)")
+@pytest.mark.parametrize("kind", ["ms_sdrgn", "maac"])
+def test_cuda_learner_updates_and_hands_cpu_weights_to_the_actors(kind):
+    import torch
+
+    from sagmcs.bench import _sample_batch_source
+    from sagmcs.config import load_config
+    from sagmcs.learning.learner import make_learner
+    cfg = load_config("tiny", [f"model.kind={kind}", "learning.device=cuda",
+                               "learning.precision=bf16"])
+    learner = make_learner(cfg)
+    replay = _sample_batch_source(cfg, getattr(learner.model, "hidden_size", 0), episodes=2)
+    stats = learner.update(replay.sample(cfg.learning.batch_size, 0))
+    assert next(learner.model.parameters()).is_cuda and np.isfinite(stats["loss"])
+    assert all(t.device.type == "cpu" for t in learner.policy_weights().values())
+    state = learner.state_dict()
+    fresh = make_learner(cfg)
+    fresh.load_state_dict(state)
+    assert torch.equal(next(fresh.model.parameters()), next(learner.model.parameters()))
