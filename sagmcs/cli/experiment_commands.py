@@ -39,8 +39,9 @@ def cmd_experiment_status(args) -> int:
         print(json.dumps({**grid.manifest(), "trials": {n: vars(s) for n, s, _ in rows}}))
     else:
         console().print(_status_table(grid, rows))
-        console().print("interrupted: re-run `sagmcs experiment run` with the same arguments "
-                        "to resume")
+        if any(state == "interrupted" for *_, state in rows):
+            console().print("interrupted: re-run `sagmcs experiment run` with the same "
+                            "arguments to resume")
     return 0
 
 
@@ -66,7 +67,7 @@ def cmd_experiment_report(args) -> int:
     if args.json:
         print(json.dumps({"files": [str(p) for p in paths], **report}))
         return 0
-    console().print((grid.path / "report.md").read_text())
+    console().print(paths[1].read_text())
     console().print("written: " + ", ".join(str(p) for p in paths))
     return 0
 

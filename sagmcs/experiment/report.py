@@ -140,7 +140,7 @@ def to_markdown(report: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_figures(report: dict[str, Any], out: Path) -> list[Path]:
+def write_figures(report: dict[str, Any], out: Path, stem: str = "report") -> list[Path]:
     """Bar charts with 95 % CIs (tables), or reward and CFE against the eval dropout (Figure 6)
     or against the scale factor (Figure 7)."""
     import matplotlib
@@ -160,7 +160,7 @@ def write_figures(report: dict[str, Any], out: Path) -> list[Path]:
         ax.set_title(metric)
     fig.suptitle(report["title"], fontsize=10)
     fig.tight_layout()
-    path = out / "report.png"
+    path = out / f"{stem}.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return [path]
@@ -194,12 +194,14 @@ def _line(ax, xs, cells, label) -> None:
 
 
 def write_report(grid: Grid, report: dict[str, Any]) -> list[Path]:
-    """report.json, report.md and report.png in the experiment directory, each atomically."""
+    """report.json, report.md and report.png in the experiment directory (report-latest.* for
+    the latest.pt policies), each written atomically."""
     report = {**report, "figure": grid.study.figure}
     out = grid.path
-    atomic_write(out / "report.json", lambda f: f.write(json.dumps(report, indent=1).encode()))
-    atomic_write(out / "report.md", lambda f: f.write(to_markdown(report).encode()))
-    return [out / "report.json", out / "report.md", *write_figures(report, out)]
+    stem = "report" if report["checkpoint"] == "best" else f"report-{report['checkpoint']}"
+    atomic_write(out / f"{stem}.json", lambda f: f.write(json.dumps(report, indent=1).encode()))
+    atomic_write(out / f"{stem}.md", lambda f: f.write(to_markdown(report).encode()))
+    return [out / f"{stem}.json", out / f"{stem}.md", *write_figures(report, out, stem)]
 
 
 __all__ = ["build_report", "write_report", "to_markdown", "heldout", "reference"]
