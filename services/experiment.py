@@ -1,7 +1,8 @@
 """``sagmcs experiment run``: a study's grid on Ray, one trial per Ray task with its CPU share
 (``--cpus-per-trial``, and a GPU share with ``--gpus-per-trial``), so two cores run two trials at
 once and a cluster runs as many as it has room for. Each trial is the serial trainer on an
-ordinary run directory, which is what makes the experiment resumable: a finished trial is
+ordinary run directory (with its curves in ``<trial>/tensorboard``, so that ``tensorboard
+--logdir OUT`` shows every trial), which is what makes the experiment resumable: a finished trial is
 skipped, an interrupted one resumes from its ``latest.pt``. Ctrl-C (or SIGTERM) cancels the
 running trials, which then write their final checkpoint.
 
@@ -39,7 +40,7 @@ def run_trial(cfg, path: str, resume: bool, threads: int) -> dict[str, Any]:
     torch.set_num_threads(max(1, int(threads)))
     from sagmcs.train.serial import train_serial
     with trial_lock(path):
-        result = train_serial(cfg, path, resume=resume)
+        result = train_serial(cfg, path, resume=resume, tensorboard=True)
     return {"counters": vars(result.counters), "interrupted": result.interrupted,
             "final": result.final, "pid": os.getpid()}
 

@@ -74,14 +74,15 @@ def train_distributed(cfg: Config, run_dir: str | Path, num_actors: int | None =
                       updates_per_call: int | None = None, metrics_port: int | None = None,
                       metrics_host: str | None = None,
                       grpc_port: int | None = None, grpc_token: str | None = None,
-                      grpc_tls=None) -> DistributedResult:
+                      grpc_tls=None, tensorboard: bool = False) -> DistributedResult:
     """Trains until ``episodes`` (default ``learning.episodes``) are played or for ``duration``
     seconds. ``metrics_port`` (0: a free port) serves Prometheus metrics from the driver on
     ``metrics_host`` (default ``services.bind_host``) while training runs; the row passed to
     ``on_progress`` then carries ``metrics_port``. ``grpc_port`` (0: a free port) serves the
     ``sagmcs.v1.Evaluator`` API from the driver over the live run directory, with every
     component's state, pid and restarts in the status; ``grpc_token`` (a bearer token) and
-    ``grpc_tls`` (a :class:`services.grpc_server.TlsConfig`) protect it."""
+    ``grpc_tls`` (a :class:`services.grpc_server.TlsConfig`) protect it. ``tensorboard`` also
+    writes the curves to ``run_dir/tensorboard``."""
     cfg = with_episodes(cfg, episodes)
     N = int(num_actors or cfg.services.num_actors)
     S = int(num_shards or cfg.services.num_shards)
@@ -102,7 +103,8 @@ def train_distributed(cfg: Config, run_dir: str | Path, num_actors: int | None =
             stored = ray.get(service.learner.handle.resumed_counters.remote()) if resume else {}
             if stored:
                 counters = Counters(**{k: int(stored.get(k, 0)) for k in vars(counters)})
-            loop = TrainingLoop(cfg, run, counters, checkpoint_every_s, on_progress, duration)
+            loop = TrainingLoop(cfg, run, counters, checkpoint_every_s, on_progress, duration,
+                                tensorboard)
             driving = True
             driver = Driver(cfg, run, service, loop,
                             updates_per_call or max(1, round(cfg.updates_per_episode)),
@@ -243,7 +245,7 @@ def run_from_args(args) -> int:
                         cfg, run_dir, args.num_actors, args.num_shards, args.episodes,
                         args.duration, args.address, args.resume, on_progress,
                         metrics_port=metrics_port, metrics_host=host, grpc_port=grpc_port,
-                        grpc_token=token, grpc_tls=tls)
+                        grpc_token=token, grpc_tls=tls, tensorboard=args.tensorboard)
             except BaseException:
                 if not progress.tasks[0].completed:
                     progress.live.transient = True   # failed at start-up: the error line, no bar

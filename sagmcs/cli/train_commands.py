@@ -46,7 +46,8 @@ def cmd_train(args) -> int:
 
         try:
             with stop_on_signals() as stopped:
-                result = train_serial(cfg, run_dir, resume=args.resume, on_progress=on_progress)
+                result = train_serial(cfg, run_dir, resume=args.resume, on_progress=on_progress,
+                                      tensorboard=args.tensorboard)
         except BaseException:
             if not progress.tasks[0].completed:
                 progress.live.transient = True   # refused at start-up: the error line, no bar
@@ -177,6 +178,8 @@ def add_parsers(sub) -> dict:
     p.add_argument("--episodes", type=positive_int, help="training episodes (learning.episodes)")
     p.add_argument("--run-dir", help="run directory (default runs/<preset>-<time>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --run-dir")
+    p.add_argument("--tensorboard", action="store_true",
+                   help="also write the curves to RUN_DIR/tensorboard (tensorboard --logdir)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_train)
     train = p

@@ -57,7 +57,7 @@ class TrainingLoop:
     def __init__(self, cfg: Config, run: RunDir, counters: Counters | None = None,
                  checkpoint_every_s: float = 120.0,
                  on_progress: Callable[[dict[str, Any]], None] | None = None,
-                 duration: float | None = None):
+                 duration: float | None = None, tensorboard: bool = False):
         self.cfg, self.run = cfg, run
         self.counters = counters or Counters()
         self.history = run.read_evaluations()
@@ -73,6 +73,10 @@ class TrainingLoop:
         self.train_reward = self.train_cfe = self.epsilon = None
         self.stats: dict[str, float] = {}
         self.alpha = float(cfg.learning.alpha_init)
+        self.tensorboard = None
+        if tensorboard:
+            from sagmcs.train.tensorboard import TensorBoardLog
+            self.tensorboard = TensorBoardLog(run.path, self.counters.updates or None)
 
     # ------------------------------------------------------------------ acting and learning
     def acting_done(self, pending_episodes: int = 0) -> bool:
@@ -130,6 +134,8 @@ class TrainingLoop:
         c.evaluations += 1
         self.run.append_evaluation(record)
         self.history.append(record)
+        if self.tensorboard is not None:
+            self.tensorboard.evaluation(record)
         if record["cfe"]["mean"] >= max(h["cfe"]["mean"] for h in self.history):
             save_best(record)
         if self.on_progress is not None:
@@ -164,6 +170,8 @@ class TrainingLoop:
         is not stored) to ``on_progress``."""
         row = self.training_row(**extra)
         self.run.append_training(row)
+        if self.tensorboard is not None:
+            self.tensorboard.training(row)
         if self.on_progress is not None:
             self.on_progress({**row, "evaluation": None, **(progress_extra or {})})
         return row
@@ -179,6 +187,8 @@ class TrainingLoop:
         return {k: last[k] for k in METRIC_NAMES + DIAGNOSTIC_NAMES if k in last}
 
     def result(self, interrupted: bool) -> TrainResult:
+        if self.tensorboard is not None:
+            self.tensorboard.close()
         return TrainResult(counters=self.counters, final=None if interrupted else self.final_table(),
                            history=self.history, interrupted=interrupted)
 
