@@ -5,6 +5,11 @@
 #
 #     docker build -f deploy/Dockerfile -t sagmcs:latest .
 #
+# The CUDA build, for the learner's GPU nodes (KubeRay group learner-gpu):
+#
+#     docker build -f deploy/Dockerfile -t sagmcs:cuda \
+#         --build-arg TORCH_INDEX=https://download.pytorch.org/whl/cu126 --build-arg TORCH_CUDA=1 .
+#
 # The same image runs every role:
 #     docker run --rm sagmcs:latest env rollout --preset tiny --episodes 2
 #     docker run --rm -p 127.0.0.1:9100:9100 -p 127.0.0.1:50051:50051 -v "$PWD/runs:/data/runs" \
@@ -13,13 +18,16 @@
 # entrypoint with its own `ray start` command).
 FROM python:3.11-slim
 
-# PIP_EXTRA_INDEX_URL: the PyTorch CPU index, so that the exact pin torch==2.13.0 of
-# constraints-cpu.txt resolves to the CPU wheel (2.13.0+cpu) and not the multi-GB CUDA build.
+# TORCH_INDEX: the PyTorch wheel index. The CPU one (default) makes the exact pin torch==2.13.0
+# of constraints-cpu.txt resolve to the CPU wheel (2.13.0+cpu), not the multi-GB CUDA build; a
+# CUDA index (with TORCH_CUDA=1) gives the same version's CUDA wheel.
+ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
+ARG TORCH_CUDA=0
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
-    PIP_EXTRA_INDEX_URL=https://download.pytorch.org/whl/cpu \
+    PIP_EXTRA_INDEX_URL=${TORCH_INDEX} \
     RAY_USAGE_STATS_ENABLED=0
 
 # wget: KubeRay's liveness/readiness probes call it inside the Ray containers.
@@ -33,7 +41,7 @@ COPY sagmcs ./sagmcs
 COPY services ./services
 COPY proto ./proto
 RUN pip install -c constraints-cpu.txt . \
-    && python -c "import torch; assert not torch.version.cuda, torch.__version__" \
+    && python -c "import os, torch; assert bool(torch.version.cuda) == (os.environ['TORCH_CUDA'] == '1'), torch.__version__" \
     && sagmcs --help > /dev/null
 
 # Non-root user (uid 1000, like the rayproject images); /data holds run directories.

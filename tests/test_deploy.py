@@ -21,6 +21,8 @@ from services.metrics import METRIC_FAMILIES, MetricsExporter
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"
 IMAGE = "sagmcs:latest"
+#: The CUDA build of the image, for the KubeRay group that gives the learner a GPU.
+IMAGE_CUDA = "sagmcs:cuda"
 SERVICES = preset("paper").services
 METRICS_PORT, GRPC_PORT = SERVICES.metrics_port, SERVICES.grpc_port
 RAY_PORTS = {6379, 8265}
@@ -101,8 +103,12 @@ def test_dockerfile_base_install_user_entrypoint_and_ports():
     assert needed <= copied, f"not copied before the install: {needed - copied}"
     assert all((ROOT / name).exists() for name in copied), "COPY names a path the repo lacks"
     assert "torch==2.13.0" in (ROOT / "constraints-cpu.txt").read_text()
+    args = dict(a.split("=", 1) for op, a in instrs if op == "ARG")
+    assert args["TORCH_INDEX"] == "https://download.pytorch.org/whl/cpu", \
+        "the CPU index by default, so the pin gets the CPU wheel"
+    assert args["TORCH_CUDA"] == "0"
     env = " ".join(args for op, args in instrs if op == "ENV")
-    assert "download.pytorch.org/whl/cpu" in env, "the CPU index, so the pin gets the CPU wheel"
+    assert "PIP_EXTRA_INDEX_URL=${TORCH_INDEX}" in env
 
     users = [args for op, args in instrs if op == "USER"]
     assert users and users[-1].split(":")[0] not in ("root", "0"), "runs as a non-root user"
@@ -179,7 +185,8 @@ def _check_cluster_spec(spec: dict, where: str) -> None:
     for group in spec["workerGroupSpecs"]:
         assert group["minReplicas"] <= group["replicas"] <= group["maxReplicas"]
     for group, template, container in _containers(spec):
-        assert container["image"] == IMAGE, f"{where}/{group}: image"
+        gpus = container["resources"]["limits"].get("nvidia.com/gpu")
+        assert container["image"] == (IMAGE_CUDA if gpus else IMAGE), f"{where}/{group}: image"
         res = container["resources"]
         assert res["requests"]["cpu"] and res["limits"]["memory"], f"{where}/{group}: resources"
         mounts = {m["name"] for m in container.get("volumeMounts", [])}
@@ -427,3 +434,19 @@ def test_dashboard_promql_parses(tmp_path, promtool):
                          timeout=60)
     assert out.returncode == 0, out.stdout + out.stderr
     assert f"{len(rules)} rules found" in out.stdout
+
+
+def test_kuberay_has_a_gpu_group_for_the_learner():
+    """A worker group with one GPU, for learning.device=auto to put the Ray learner on, in the
+    CUDA build of the image that the Dockerfile documents."""
+    for path in (DEPLOY / "kuberay" / "raycluster.yaml", DEPLOY / "kuberay" / "rayjob.yaml"):
+        docs = _by_kind(path)
+        spec = docs["RayCluster"]["spec"] if "RayCluster" in docs else \
+            docs["RayJob"]["spec"]["rayClusterSpec"]
+        gpu = [g for g in spec["workerGroupSpecs"] if g["groupName"] == "learner-gpu"]
+        assert len(gpu) == 1, path
+        assert gpu[0]["rayStartParams"]["num-gpus"] == "1"
+        container = gpu[0]["template"]["spec"]["containers"][0]
+        assert container["resources"]["limits"]["nvidia.com/gpu"] == 1
+    text = (DEPLOY / "Dockerfile").read_text(encoding="utf-8")
+    assert f"-t {IMAGE_CUDA}" in text and "TORCH_CUDA=1" in text

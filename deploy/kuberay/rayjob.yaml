@@ -134,6 +134,49 @@ spec:
             volumes:
               - name: dshm
                 emptyDir: {medium: Memory, sizeLimit: 1Gi}
+      - groupName: learner-gpu
+        # The learner's GPU node: learning.device=auto (the default) puts the Ray learner on it when
+        # the cluster has a GPU; rollout actors and the evaluator stay on CPU workers. Needs the CUDA
+        # build of the image (deploy/Dockerfile with TORCH_CUDA=1, tagged sagmcs:cuda) and the NVIDIA
+        # device plugin; scale it to 1 to use it.
+        replicas: 0
+        minReplicas: 0
+        maxReplicas: 1
+        rayStartParams:
+          object-store-memory: "1000000000"
+          num-gpus: "1"
+        template:
+          metadata:
+            labels:
+              app.kubernetes.io/name: sagmcs
+              app.kubernetes.io/instance: sagmcs-rayjob
+          spec:
+            securityContext:
+              runAsUser: 1000
+              runAsGroup: 1000
+              fsGroup: 1000
+            containers:
+              - name: ray-worker
+                image: sagmcs:cuda
+                imagePullPolicy: IfNotPresent
+                env:
+                  - name: RAY_USAGE_STATS_ENABLED
+                    value: "0"
+                  - name: RAY_AUTH_TOKEN
+                    valueFrom:
+                      secretKeyRef: {name: sagmcs-ray-token, key: token}
+                resources:
+                  requests: {cpu: "4", memory: 16Gi, nvidia.com/gpu: 1}
+                  limits: {cpu: "4", memory: 16Gi, nvidia.com/gpu: 1}
+                volumeMounts:
+                  - {name: dshm, mountPath: /dev/shm}
+                lifecycle:
+                  preStop:
+                    exec:
+                      command: ["/bin/sh", "-c", "ray stop"]
+            volumes:
+              - name: dshm
+                emptyDir: {medium: Memory, sizeLimit: 1Gi}
 ---
 # The job's endpoints on its head pod (the generated RayCluster's name is not known in advance,
 # so the selector uses the pod label set above).
