@@ -29,7 +29,7 @@ env-demo: $(STAMP)
 	$(BIN)/sagmcs env rollout --preset paper --policy greedy --episodes 8 --render out/env-demo.gif
 
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest --durations=25
 
 bench: $(STAMP)
 	$(BIN)/sagmcs bench env --preset paper --num-envs 16,64,256

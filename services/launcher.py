@@ -195,9 +195,11 @@ def _endpoints(service: Service, run: RunDir, host: str, metrics_port: int | Non
         if grpc_port is not None:
             from services.grpc_server import serve
             from services.run_source import RunDirSource
+            from services.rollout import fetch_weights
             source = RunDirSource(run.path, components=lambda: [
                 {"name": c.name, "state": c.state, "pid": c.pid or 0, "restarts": c.restarts}
-                for c in service.components()])
+                for c in service.components()],
+                weights=lambda: fetch_weights(service.store, -2, timeout=10.0))  # the latest
             server, ports["grpc_port"] = serve(source, host=host, port=grpc_port, token=token,
                                                tls=tls)
             print(f"gRPC API on {host}:{ports['grpc_port']}", file=sys.stderr)

@@ -86,15 +86,19 @@ class RunDirSource:
     evaluation (checkpoints are written every few minutes, those files every episode batch).
     ``evaluate()`` loads the latest checkpoint (cached until it changes) and runs
     ``sagmcs.train.serial.evaluate_network`` in this process. ``components`` (optional) returns
-    extra component rows for the status.
+    extra component rows for the status; ``weights`` (optional, a live run's) returns the latest
+    published (version, α, weights) or None, and ``evaluate()`` then uses those, so that a run
+    answers before its first checkpoint.
     """
 
     def __init__(self, run_dir: str | Path,
-                 components: Callable[[], list[dict[str, Any]]] | None = None):
+                 components: Callable[[], list[dict[str, Any]]] | None = None,
+                 weights: Callable[[], tuple[int, float, dict] | None] | None = None):
         from sagmcs.train.rundir import RunDir
 
         self.run = RunDir(run_dir)
         self._components = components
+        self._weights = weights
         self._lock = threading.Lock()
         self._history: tuple[Any, list[dict[str, Any]]] = (None, [])
         self._checkpoint: tuple[Any, Any, dict[str, Any] | None] = (None, None, None)
@@ -176,18 +180,25 @@ class RunDirSource:
         from sagmcs.train.serial import evaluate_network
 
         cfg, payload = self._load_checkpoint()
-        if payload is None:
+        live = self._weights() if self._weights is not None else None
+        if live is not None:
+            version, alpha, model = live
+            counters = {"weights_version": version, "updates": version}
+            if cfg is None:
+                from sagmcs.config import config_from_dict
+                cfg = config_from_dict(json.loads(self.run.config_file.read_text()), stored=True)
+        elif payload is None:
             raise NotReady(f"no checkpoint yet in {self.run.path}")
-        learner = payload["learner"]
-        alpha = learner.get("alpha", cfg.learning.alpha_init)
+        else:
+            learner = payload["learner"]
+            alpha, model = learner.get("alpha", cfg.learning.alpha_init), learner["model"]
+            counters = payload.get("counters", {})
         alpha = float(alpha.item() if hasattr(alpha, "item") else alpha)
         seed = cfg.eval.seed if seed is None else int(seed)
         dropout = cfg.env.comm_dropout if dropout is None else float(dropout)
-        results = evaluate_network(cfg, learner["model"], alpha, episodes, seed, dropout)
-        counters = payload.get("counters", {})
+        results = evaluate_network(cfg, model, alpha, episodes, seed, dropout)
         return {**summarize(results), "weights_version": int(counters.get("weights_version", 0)),
                 "updates": int(counters.get("updates", 0)), "episodes": episodes, "seed": seed,
                 "comm_dropout": dropout}
 
 
-# ------------------------------------------------------------------------------ conversions

@@ -393,3 +393,21 @@ def test_binds_loopback_by_default_and_refuses_a_taken_port():
             assert ours and set(ours) <= LOOPBACK_HEX, ours
         with pytest.raises(OSError, match="cannot bind"):
             serve(FakeSource(), port=port)
+
+
+def test_a_live_run_evaluates_its_latest_weights_before_any_checkpoint(run_copy):
+    """A distributed run's API evaluates the weights the learner published last (the driver
+    hands the source a reader of the weights store), so Evaluate works before the first
+    checkpoint and reports that version."""
+    from sagmcs.train import checkpoint as ckpt
+    weights = ckpt.load_checkpoint(run_copy / "checkpoints" / "latest.pt")[1]["learner"]
+    (run_copy / "checkpoints" / "latest.pt").unlink()              # no checkpoint yet
+    final = read_jsonl(run_copy / "evaluations.jsonl")[-1]
+    live = lambda: (final["weights_version"], float(weights["alpha"]), weights["model"])  # noqa: E731
+    with running(RunDirSource(run_copy, weights=live)) as (stub, _, _):
+        r = stub.Evaluate(pb.EvaluateRequest(episodes=2), timeout=DEADLINE)
+        assert r.weights_version == r.updates == final["weights_version"]
+        assert r.metrics.cfe.mean == pytest.approx(final["cfe"]["mean"])
+    with running(RunDirSource(run_copy, weights=lambda: None)) as (stub, _, _):
+        code, details = code_of(stub.Evaluate, pb.EvaluateRequest(episodes=1))
+        assert code == grpc.StatusCode.FAILED_PRECONDITION and "no checkpoint" in details
