@@ -40,6 +40,8 @@ class Service:
     learner: Component
     actors: list[Component]
     evaluator: Component
+    version_floor: list[int] = field(default_factory=lambda: [0])
+    """[the highest weights version seen]: what a re-created learner continues from."""
 
     def components(self) -> list[Component]:
         return [self.learner, *self.shards, *self.actors, self.evaluator]
@@ -157,6 +159,7 @@ class Driver:
 
     def on_train(self, learner: Component, out: dict[str, Any]) -> None:
         self.loop.learned(out["updates"], max(out["weights_version"], 0), out["stats"], out["alpha"])
+        self.service.version_floor[0] = self.counters.weights_version
         self.lags = (self.lags + list(out["policy_lag"]))[-256:]
         self.learner_time = {"learner_wait_s": out["wait_seconds"],
                              "learner_update_s": out["update_seconds"]}
@@ -218,8 +221,9 @@ class Driver:
                     if k not in ("updates", "weights_version")}
         written = ray.get(self.service.learner.handle.checkpoint.remote(counters, name),
                           timeout=CALL_TIMEOUT_S)
-        self.counters.updates, self.counters.weights_version = (written["updates"],
-                                                                written["weights_version"])
+        self.counters.updates = max(self.counters.updates, written["updates"])
+        self.counters.weights_version = max(self.counters.weights_version,
+                                            written["weights_version"])
 
     def save_best(self, record: dict[str, Any]) -> None:
         """best.pt: exactly the weights this evaluation saw, as a weights-only policy."""

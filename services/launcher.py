@@ -153,14 +153,16 @@ def build_service(cfg: Config, run: RunDir, num_actors: int, num_shards: int, re
     shards = [Component(f"shard-{i}", lambda i=i: ReplayShard.remote(
         cfg, i, capacity, hidden, min_size, spi, error_buffer, seed=ln.seed)) for i in range(S)]
     gpus = learner_gpus(cfg)
+    floor = [0]          # the highest weights version seen, for a re-created learner
     learner = Component("learner", lambda: LearnerActor.options(num_gpus=gpus).remote(
         cfg, str(run.path), store, [s.handle for s in shards],
         publish_every or max(1, round(cfg.updates_per_episode)),
-        resume or run.latest_checkpoint() is not None))    # a re-created learner resumes
+        resume or run.latest_checkpoint() is not None,     # a re-created learner resumes
+        version_floor=floor[0]))
     actors = [Component(f"rollout-{i}", lambda i=i: RolloutActor.remote(cfg, i))
               for i in range(num_actors)]
     service = Service(store, shards, learner, actors,
-                      Component("evaluator", lambda: EvaluatorActor.remote(cfg)))
+                      Component("evaluator", lambda: EvaluatorActor.remote(cfg)), floor)
     components = service.components()
     for c, pid in zip(components, ray.get([c.handle.pid.remote() for c in components])):
         c.seen(pid)

@@ -34,7 +34,7 @@ def split(total: int, parts: int) -> list[int]:
 @ray.remote(num_cpus=0.5, max_restarts=0)
 class LearnerActor:
     def __init__(self, cfg, run_dir: str, store, shards: list, publish_every: int = 8,
-                 resume: bool = False, sample_timeout: float = 0.5):
+                 resume: bool = False, sample_timeout: float = 0.5, version_floor: int = 0):
         import torch
         torch.set_num_threads(cfg.services.learner_threads or os.cpu_count() or 1)
         self.cfg = cfg
@@ -54,7 +54,10 @@ class LearnerActor:
             self.counters = dict(payload["counters"])
             self.rng.bit_generator.state = payload["rng"]["numpy"]
             torch.set_rng_state(payload["rng"]["torch"])
-        self.updates = int(self.counters.get("updates", 0))
+        # a learner re-created after a crash resumes the last checkpoint's weights, but its
+        # counters continue from the highest version the run has seen: weights versions (which
+        # stamp episodes and policy lags) never go backwards
+        self.updates = max(int(self.counters.get("updates", 0)), int(version_floor))
         self.version = -1
         self.skip_until = [0.0] * len(self.shards)
         self.next = None              # prefetched sample calls

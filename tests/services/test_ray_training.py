@@ -243,6 +243,12 @@ def test_killed_components_are_restarted(cluster, tmp_path):
     assert result.final is not None
     rows = [json.loads(x) for x in (tmp_path / "run" / "training.jsonl").read_text().splitlines()]
     assert rows[-1]["restarts"]["total"] == 4
+    # weights versions and updates never go backwards, the learner's restart included
+    for key in ("weights_version", "updates"):
+        values = [r[key] for r in rows]
+        assert values == sorted(values), (key, values)
+    latest = ckpt.load_checkpoint(tmp_path / "run" / "checkpoints" / "latest.pt")[1]["counters"]
+    assert latest["weights_version"] >= max(r["weights_version"] for r in rows)
 
 def _episodes(cfg):
     """One batch of E real episodes played by an untrained network."""
