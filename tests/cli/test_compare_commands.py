@@ -7,6 +7,9 @@ import torch
 
 from cli_helpers import QUICK, run  # tests/cli is on sys.path (pytest rootdir-less import)
 
+# end-to-end: every test runs `python -m sagmcs …` as a user would (seconds each)
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):

@@ -7,6 +7,9 @@ import sys
 import pytest
 from PIL import Image
 
+# end-to-end: every test runs `python -m sagmcs …` as a user would (seconds each)
+pytestmark = pytest.mark.slow
+
 
 def run(*args, check_rc=0):
     proc = subprocess.run([sys.executable, "-m", "sagmcs", *args], capture_output=True, text=True,

@@ -13,6 +13,9 @@ from sagmcs.train.serial import evaluate_network
 
 from cli_helpers import QUICK, run  # tests/cli is on sys.path (pytest rootdir-less import)
 
+# end-to-end: every test runs `python -m sagmcs …` as a user would (seconds each)
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
