@@ -25,7 +25,9 @@ class _Rows:
         self.rows: list[tuple[float, dict]] = []
 
     def __call__(self, row: dict) -> None:
-        if row.get("env_steps_per_s") is not None:
+        # the distributed run's final row comes after the learner's drain and checkpoint, past
+        # the acting the rates measure
+        if row.get("env_steps_per_s") is not None and not row.get("final"):
             self.rows.append((time.monotonic(), row))
 
     def rates(self, seconds: float) -> dict[str, float]:
@@ -56,7 +58,7 @@ def bench_system(cfg, seconds: float, actor_counts=(1, 2)) -> dict:
     from sagmcs.train.serial import train_serial, with_episodes
     from services.launcher import start_ray, train_distributed
 
-    ln, T = cfg.learning, cfg.env.episode_length
+    T = cfg.env.episode_length
     spi = cfg.replay.samples_per_insert
     cfg = replace(cfg, eval=replace(cfg.eval, interval_updates=10 ** 9))
     report = {"preset": cfg.preset, **machine_info(), "samples_per_insert": spi, "runs": []}

@@ -145,10 +145,11 @@ class Driver:
         if out["episodes"]:
             self._record(out["index"])
 
-    def _record(self, actor_index: int | None) -> None:
-        """One training row (and the metrics it feeds)."""
+    def _record(self, actor_index: int | None, final: bool = False) -> None:
+        """One training row (and the metrics it feeds); ``final``: the row written at the end,
+        after the learner's last updates (its progress report says so)."""
         row = self.loop.record_training(
-            {"policy_lag": list(self.lags), **self.extra(),
+            {"policy_lag": list(self.lags), **self.extra(), "final": final,
              "components": [c.row() for c in self.service.components()]},
             actor=actor_index, replay_size=dict(self.replay_size),
             policy_lag_mean=sum(self.lags) / len(self.lags) if self.lags else None,
@@ -249,7 +250,7 @@ class Driver:
                 if not learner.failed(exc):      # the learner has no Ray restarts: a new one
                     learner.recreate()
         try:
-            self._record(None)  # the last row: the learner's final counters and statistics
+            self._record(None, final=True)   # the learner's final counters and statistics
         except KeyboardInterrupt:
             interrupted = True  # a stop request while finishing: the checkpoint is written
         if not interrupted and self.loop.needs_final_evaluation():
