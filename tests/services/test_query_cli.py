@@ -185,14 +185,18 @@ def test_out_of_range_numbers_exit_2_before_any_call(argv, flag):
     one_line_error(query(argv[0], "--target", "127.0.0.1:1", *argv[1:]), 2, flag)
 
 
-def test_unreachable_server_exits_1_within_the_deadline(free_port):
+def test_unreachable_server_exits_1_within_the_deadline():
     """Nothing listens: a call fails at once (UNAVAILABLE), the watch waits --timeout for a
-    connection and gives up."""
-    target = f"127.0.0.1:{free_port()}"
+    connection and gives up. The port is held bound (and not listening) for the whole test, so
+    nothing else can take it meanwhile."""
+    held = socket.socket()
+    held.bind(("127.0.0.1", 0))
+    target = f"127.0.0.1:{held.getsockname()[1]}"
     one_line_error(query("status", "--target", target, "--timeout", 2), 1, "cannot reach", target,
                    "(unavailable:")
     one_line_error(query("watch", "--target", target, "--timeout", 2), 1, "cannot reach", target,
                    "(no connection within 2 s)")
+    held.close()
 
 
 @pytest.fixture
