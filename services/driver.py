@@ -148,15 +148,17 @@ class Driver:
     def _record(self, actor_index: int | None, final: bool = False) -> None:
         """One training row (and the metrics it feeds); ``final``: the row written at the end,
         after the learner's last updates (its progress report says so)."""
-        row = self.loop.record_training(
+        def export(row: dict[str, Any]) -> None:
+            if self.exporter is not None:
+                self.exporter.update_from_training({**row, "episodes": self.counters.episodes,
+                                                    "actor_restarts": row["restarts"]["total"]})
+
+        self.loop.record_training(
             {"policy_lag": list(self.lags), **self.extra(), "final": final,
              "components": [c.row() for c in self.service.components()]},
-            actor=actor_index, replay_size=dict(self.replay_size),
+            before_report=export, actor=actor_index, replay_size=dict(self.replay_size),
             policy_lag_mean=sum(self.lags) / len(self.lags) if self.lags else None,
             restarts=self.service.restarts(), **self.learner_time)
-        if self.exporter is not None:
-            self.exporter.update_from_training({**row, "episodes": self.counters.episodes,
-                                                "actor_restarts": row["restarts"]["total"]})
 
     def on_train(self, learner: Component, out: dict[str, Any]) -> None:
         self.loop.learned(out["updates"], max(out["weights_version"], 0), out["stats"], out["alpha"])

@@ -165,10 +165,14 @@ class TrainingLoop:
                 "alpha": self.alpha, **extra, **self.stats}
 
     def record_training(self, progress_extra: dict[str, Any] | None = None,
+                        before_report: Callable[[dict[str, Any]], None] | None = None,
                         **extra: Any) -> dict[str, Any]:
         """Appends one row to ``training.jsonl`` and reports it (with ``progress_extra``, which
-        is not stored) to ``on_progress``."""
+        is not stored) to ``on_progress``; ``before_report(row)`` runs first (the metrics
+        exporter, so that what a progress callback scrapes is this row's)."""
         row = self.training_row(**extra)
+        if before_report is not None:
+            before_report(row)
         self.run.append_training(row)
         if self.tensorboard is not None:
             self.tensorboard.training(row)
