@@ -70,7 +70,7 @@ def train_distributed(cfg: Config, run_dir: str | Path, num_actors: int | None =
                       duration: float | None = None, address: str | None = None,
                       resume: bool = False,
                       on_progress: Callable[[dict[str, Any]], None] | None = None,
-                      checkpoint_every_s: float = 120.0, publish_every: int | None = None,
+                      publish_every: int | None = None,
                       updates_per_call: int | None = None, metrics_port: int | None = None,
                       metrics_host: str | None = None,
                       grpc_port: int | None = None, grpc_token: str | None = None,
@@ -103,7 +103,7 @@ def train_distributed(cfg: Config, run_dir: str | Path, num_actors: int | None =
             stored = ray.get(service.learner.handle.resumed_counters.remote()) if resume else {}
             if stored:
                 counters = Counters(**{k: int(stored.get(k, 0)) for k in vars(counters)})
-            loop = TrainingLoop(cfg, run, counters, checkpoint_every_s, on_progress, duration,
+            loop = TrainingLoop(cfg, run, counters, on_progress, duration,
                                 tensorboard)
             driving = True
             driver = Driver(cfg, run, service, loop,
@@ -194,6 +194,8 @@ def _endpoints(service: Service, run: RunDir, host: str, metrics_port: int | Non
             except OSError as exc:
                 raise OSError(f"metrics: cannot bind {host}:{metrics_port} "
                               f"({exc.strerror or exc})") from None
+            print(f"Prometheus metrics on http://{host}:{ports['metrics_port']}/metrics",
+                  file=sys.stderr)
         if grpc_port is not None:
             from services.grpc_server import serve
             from services.run_source import RunDirSource

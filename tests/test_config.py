@@ -65,6 +65,7 @@ def test_yaml_and_json_files(tmp_path):
     ("env.bogus=1", "env.bogus"),
     ("bogus.x=1", "bogus"),
     ("learning.gamma=2", "learning.gamma"),
+    ("learning.checkpoint_interval_s=-1", "learning.checkpoint_interval_s"),
     ("model.kind=transformer", "model.kind"),
     ("replay.min_size=100000", "replay.min_size"),
     ("services.grpc_port=70000", "services.grpc_port"),

@@ -209,6 +209,9 @@ class LearningConfig:
     """Hard target copy every this many updates."""
     episodes: int = 50_000
     """Training length in episodes."""
+    checkpoint_interval_s: float = 120.0
+    """Seconds between periodic checkpoints (latest.pt); the first comes right after the first
+    updates, so a run killed early still resumes."""
     alpha_init: float = 0.1
     """Initial temperature α."""
     alpha_lr: float = 1e-4

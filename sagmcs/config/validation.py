@@ -99,6 +99,7 @@ def validate(cfg: Config) -> None:
     _check(0.0 <= ln.gamma <= 1.0, "learning.gamma", f"must be in [0, 1], got {ln.gamma}")
     for name in ("lr", "alpha_lr", "alpha_init", "reward_scale"):
         _positive(ln, "learning", name)
+    _positive(ln, "learning", "checkpoint_interval_s", strict=False)
     for name in ("batch_size", "target_update_interval", "episodes", "n_step"):
         _positive_int(ln, "learning", name)
     _check(ln.precision in ("fp32", "bf16"), "learning.precision",

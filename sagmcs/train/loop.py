@@ -1,7 +1,7 @@
 """The phases every training run shares, serial or distributed (DESIGN §4.1): counting what was
 acted and learned, evaluating on schedule, keeping ``best.pt``, checkpointing (the first right
-after the first updates, then every ``checkpoint_every_s``), the training and evaluation records,
-the final evaluation and the final table. The serial trainer drives it in one process; the Ray
+after the first updates, then every ``learning.checkpoint_interval_s``), the training and
+evaluation records, the final evaluation and the final table. The serial trainer drives it in one process; the Ray
 driver drives the same object from the results its actors send back. The canonical loop:
 
     loop = TrainingLoop(cfg, run, counters)
@@ -55,14 +55,13 @@ class TrainingLoop:
     """The bookkeeping of one training run over its run directory."""
 
     def __init__(self, cfg: Config, run: RunDir, counters: Counters | None = None,
-                 checkpoint_every_s: float = 120.0,
                  on_progress: Callable[[dict[str, Any]], None] | None = None,
                  duration: float | None = None, tensorboard: bool = False):
         self.cfg, self.run = cfg, run
         self.counters = counters or Counters()
         self.history = run.read_evaluations()
         self.counters.evaluations = len(self.history)
-        self.checkpoint_every_s = float(checkpoint_every_s)
+        self.checkpoint_every_s = float(cfg.learning.checkpoint_interval_s)
         self.on_progress = on_progress
         self.started = self.last_save = time.monotonic()
         self.deadline = None if duration is None else self.started + duration
@@ -145,7 +144,7 @@ class TrainingLoop:
 
     # ------------------------------------------------------------------ checkpoints and records
     def checkpoint_due(self) -> bool:
-        """Every ``checkpoint_every_s``, and right after the first updates so that a run killed
+        """Every ``learning.checkpoint_interval_s``, and right after the first updates so that a run killed
         early can already be resumed."""
         return (time.monotonic() - self.last_save > self.checkpoint_every_s
                 or (not self.checkpointed_once and self.counters.updates > 0))

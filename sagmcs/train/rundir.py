@@ -15,7 +15,7 @@ from sagmcs.config import Config, ConfigError, config_from_dict, config_hash
 from sagmcs.files import atomic_write
 
 #: Fields a resumed run may change: how long to train.
-RESUMABLE_CHANGES = ("learning.episodes", "learning.device")
+RESUMABLE_CHANGES = ("learning.episodes", "learning.device", "learning.checkpoint_interval_s")
 #: Suffix of the file that keeps the torn last lines of a JSON-lines file.
 TORN_SUFFIX = ".torn"
 

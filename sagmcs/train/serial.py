@@ -47,7 +47,7 @@ def evaluate_network(cfg: Config, weights: dict[str, torch.Tensor], alpha: float
 
 def train_serial(cfg: Config, run_dir: str | Path, resume: bool = False,
                  on_progress: Callable[[dict[str, Any]], None] | None = None,
-                 checkpoint_every_s: float = 120.0, tensorboard: bool = False) -> TrainResult:
+                 tensorboard: bool = False) -> TrainResult:
     """Trains ``cfg`` into ``run_dir`` (``resume``: continue it from ``latest.pt``);
     ``tensorboard`` also writes the curves to ``run_dir/tensorboard``."""
     # ---------------------------------------------------------------- 1. setup
@@ -56,7 +56,7 @@ def train_serial(cfg: Config, run_dir: str | Path, resume: bool = False,
     run.prepare(cfg, resume=resume)
     parts = SerialParts(cfg, run, resume)
     counters = parts.counters
-    loop = TrainingLoop(cfg, run, counters, checkpoint_every_s, on_progress, tensorboard=tensorboard)
+    loop = TrainingLoop(cfg, run, counters, on_progress, tensorboard=tensorboard)
     interrupted = False
     try:
         while not loop.acting_done():

@@ -230,8 +230,8 @@ def test_killed_components_are_restarted(cluster, tmp_path):
                 assert killed[name] > 0
                 os.kill(killed[name], signal.SIGKILL)
 
-    result = train_distributed(quick_cfg(), tmp_path / "run", num_actors=2, num_shards=2,
-                               episodes=48, on_progress=on_progress, checkpoint_every_s=0.5)
+    result = train_distributed(quick_cfg("learning.checkpoint_interval_s=0.5"), tmp_path / "run",
+                               num_actors=2, num_shards=2, episodes=48, on_progress=on_progress)
     assert killed
     assert result.counters.episodes == 48 and result.counters.updates > updates_at_kill[0]
     assert result.restarts == {"rollout": 1, "shard": 1, "learner": 1, "evaluator": 1, "total": 4}

@@ -165,8 +165,8 @@ def test_first_checkpoint_right_after_the_first_updates(tmp_path):
             seen.append((row["updates"], path.is_file()))
             raise KeyboardInterrupt      # "killed": only the early checkpoint would exist
 
-    train_serial(quick_cfg(episodes=8), tmp_path / "run", on_progress=look,
-                 checkpoint_every_s=1e9)
+    train_serial(quick_cfg("learning.checkpoint_interval_s=1e9", episodes=8), tmp_path / "run",
+                 on_progress=look)
     assert seen and seen[0][1], "no checkpoint before the first updates were reported"
 
 
@@ -188,7 +188,7 @@ def test_a_failed_checkpoint_write_keeps_the_previous_one(tmp_path, monkeypatch)
 
     monkeypatch.setattr(ckpt, "atomic_write", disk_full_after_the_first)
     with pytest.raises(OSError, match="No space left"):
-        train_serial(quick_cfg(episodes=8), tmp_path / "run", checkpoint_every_s=0.0)
+        train_serial(quick_cfg("learning.checkpoint_interval_s=0", episodes=8), tmp_path / "run")
     _, payload = ckpt.load_checkpoint(tmp_path / "run" / "checkpoints" / "latest.pt")
     assert payload["counters"]["episodes"] > 0
     assert not list((tmp_path / "run").rglob("*.tmp"))
