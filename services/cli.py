@@ -42,6 +42,11 @@ def _add_service_commands(sub, parsers: dict[str, argparse.ArgumentParser]) -> N
     add_arguments(p)
     p.set_defaults(func=_bench_system)
 
+    p = parsers["bench"].add_parser("soak", help="component memory over a long distributed run")
+    from services.bench_soak import add_arguments as add_soak_arguments
+    add_soak_arguments(p)
+    p.set_defaults(func=_bench_soak)
+
     parsers["experiment run"].set_defaults(func=_experiment_run)
 
 
@@ -76,6 +81,11 @@ def _query(args) -> int:
 
 def _bench_system(args) -> int:
     from services.bench_system import run
+    return run(args)
+
+
+def _bench_soak(args) -> int:
+    from services.bench_soak import run
     return run(args)
 
 

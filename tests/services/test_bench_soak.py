@@ -1,0 +1,57 @@
+"""``sagmcs bench soak``: its growth figures checked on known inputs, and a short real run on a
+local Ray cluster that samples every component."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+from scipy import stats
+
+from services.bench_soak import slope_per_hour, summarize
+
+
+def test_slope_is_the_least_squares_fit_in_mib_per_hour():
+    points = [(0.0, 100.0), (1.0, 101.0), (2.0, 103.5), (3.0, 103.0), (5.0, 108.0)]
+    t, y = zip(*points)
+    assert slope_per_hour(points) == pytest.approx(stats.linregress(t, y).slope * 60)
+    assert slope_per_hour(points[:1]) is None
+    assert slope_per_hour([(1.0, 5.0), (1.0, 6.0)]) is None
+
+
+def test_summary_keeps_a_restarted_component_by_name_and_skips_missing_samples():
+    samples = [{"minutes": m, "rss_mib": {"learner": 400 + m, "shard-0": None if m == 1 else 300},
+                "object_store_mib": None} for m in (0, 1, 2, 3)]
+    rows = {r["name"]: r for r in summarize(samples)}
+    assert set(rows) == {"learner", "shard-0"}           # no object-store column without data
+    assert rows["learner"]["growth_mib_per_h"] == pytest.approx(60.0)
+    assert rows["learner"]["second_half_growth_mib_per_h"] == pytest.approx(60.0)
+    assert rows["learner"]["first_mib"] == 400 and rows["learner"]["peak_mib"] == 403
+    assert rows["shard-0"]["growth_mib_per_h"] == pytest.approx(0.0)
+
+
+@pytest.mark.slow
+def test_bench_soak_samples_every_component(tmp_path):
+    png = tmp_path / "soak.png"
+    proc = subprocess.run([sys.executable, "-m", "services.cli", "bench", "soak", "--preset",
+                           "tiny", "--minutes", "0.4", "--interval", "4", "--set",
+                           "env.episode_length=10", "--set", "replay.min_size=20", "--set",
+                           "learning.batch_size=8", "--plot", str(png), "--json"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    report = json.loads(proc.stdout)
+    assert len(report["samples"]) >= 3 and report["replay_budget_mib"] > 0
+    names = {r["name"] for r in report["summary"]}
+    assert {"driver", "learner", "evaluator", "shard-0", "shard-1", "rollout-0", "rollout-1",
+            "object store"} <= names
+    for r in report["summary"]:
+        assert r["first_mib"] >= 0 and r["peak_mib"] >= max(r["first_mib"], r["last_mib"])
+        if r["name"] != "object store":
+            assert r["first_mib"] > 50       # a Python process with torch: not a stale pid
+    assert png.stat().st_size > 10_000
+
+
+def test_bench_soak_bad_minutes_exit_2():
+    proc = subprocess.run([sys.executable, "-m", "services.cli", "bench", "soak", "--minutes",
+                           "nan"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "--minutes" in proc.stderr
