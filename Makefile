@@ -28,8 +28,11 @@ demo: $(STAMP)
 env-demo: $(STAMP)
 	$(BIN)/sagmcs env rollout --preset paper --policy greedy --episodes 8 --render out/env-demo.gif
 
+# Tests run in a shuffled order (pytest-randomly) that TEST_SEED fixes: `make test TEST_SEED=2`
+# runs another order; each must pass.
+TEST_SEED ?= 1
 test: $(STAMP)
-	$(BIN)/python -m pytest --durations=25
+	$(BIN)/python -m pytest -p randomly --randomly-seed=$(TEST_SEED) --durations=25
 
 bench: $(STAMP)
 	$(BIN)/sagmcs bench env --preset paper --num-envs 16,64,256

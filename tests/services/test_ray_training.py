@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -205,8 +206,11 @@ def test_grpc_status_during_training_lists_components(first_run):
     assert all(c.pid > 0 for c in components.values())
 
 
-def test_resume_continues_counters(first_run):
-    path, first, *_ = first_run
+def test_resume_continues_counters(first_run, tmp_path):
+    """Resumes a copy, so the module's other tests see the first run as it ended, in any order."""
+    original, first, *_ = first_run
+    path = tmp_path / "run"
+    shutil.copytree(original, path)
     result = train_distributed(quick_cfg(), path, num_actors=2, num_shards=2, episodes=32,
                                resume=True)
     assert result.counters.episodes == 32 and result.counters.env_steps == 320
