@@ -102,12 +102,13 @@ def summarize(samples: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def bench_soak(cfg, minutes: float, interval: float) -> dict[str, Any]:
     from sagmcs.bench import machine_info
+    from sagmcs.train.serial import with_episodes
     from services.launcher import train_distributed
 
     sampler = Sampler(interval)
     with tempfile.TemporaryDirectory() as tmp:
-        result = train_distributed(cfg, Path(tmp) / "run", duration=minutes * 60,
-                                   episodes=10 ** 9, on_progress=sampler)
+        result = train_distributed(with_episodes(cfg, 10 ** 9), Path(tmp) / "run",
+                                   duration=minutes * 60, on_progress=sampler)
     replay_bytes = replay_budget(cfg)
     return {"preset": cfg.preset, **machine_info(), "minutes": minutes, "interval_s": interval,
             "replay_budget_mib": replay_bytes / MiB, "restarts": result.restarts,

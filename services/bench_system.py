@@ -76,8 +76,9 @@ def bench_system(cfg, seconds: float, actor_counts=(1, 2)) -> dict:
         try:
             for n in actor_counts:
                 start, rows = time.monotonic(), _Rows()
-                train_distributed(cfg, Path(tmp) / f"ray{n}", num_actors=n,
-                                           num_shards=min(n, 2), duration=seconds, on_progress=rows)
+                layout = replace(cfg.services, num_actors=n, num_shards=min(n, 2))
+                train_distributed(replace(cfg, services=layout), Path(tmp) / f"ray{n}",
+                                  duration=seconds, on_progress=rows)
                 report["runs"].append({"mode": f"ray, {n} actor{'s' if n > 1 else ''}", "actors": n,
                                        **rows.rates(time.monotonic() - start)})
         finally:

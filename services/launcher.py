@@ -4,7 +4,8 @@ rollout actors and the evaluator from one config, drives the loop, supervises (r
 counts restarts), evaluates every ``eval.interval_updates`` updates, writes the run directory like
 the serial trainer and a final checkpoint on exit and on Ctrl-C.
 
-    result = train_distributed(load_config("tiny"), "runs/tiny", num_actors=2, num_shards=2)
+    result = train_distributed(load_config("tiny"), "runs/tiny",
+                               endpoints=Endpoints(metrics_port=9100, grpc_port=50051))
 
 Only loops and data movement live here; the maths is ``sagmcs``'s.
 """
@@ -17,6 +18,7 @@ import signal
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -65,28 +67,34 @@ def start_ray(address: str | None = None, num_cpus: int | None = None) -> bool:
     return True
 
 
-def train_distributed(cfg: Config, run_dir: str | Path, num_actors: int | None = None,
-                      num_shards: int | None = None, episodes: int | None = None,
+@dataclass(frozen=True)
+class Endpoints:
+    """What a run serves while it trains (None: not served)."""
+
+    metrics_port: int | None = None
+    """Prometheus /metrics from the driver (0: a free port)."""
+    grpc_port: int | None = None
+    """The ``sagmcs.v1.Evaluator`` API over the live run directory (0: a free port)."""
+    host: str | None = None
+    """Interface both bind (None: ``services.bind_host``)."""
+    token: str | None = None
+    """Bearer token the gRPC API requires."""
+    tls: Any = None
+    """A :class:`services.grpc_server.TlsConfig` for the gRPC API."""
+
+
+def train_distributed(cfg: Config, run_dir: str | Path, *, resume: bool = False,
                       duration: float | None = None, address: str | None = None,
-                      resume: bool = False,
+                      endpoints: Endpoints = Endpoints(),
                       on_progress: Callable[[dict[str, Any]], None] | None = None,
-                      publish_every: int | None = None,
-                      updates_per_call: int | None = None, metrics_port: int | None = None,
-                      metrics_host: str | None = None,
-                      grpc_port: int | None = None, grpc_token: str | None = None,
-                      grpc_tls=None, tensorboard: bool = False) -> DistributedResult:
-    """Trains until ``episodes`` (default ``learning.episodes``) are played or for ``duration``
-    seconds. ``metrics_port`` (0: a free port) serves Prometheus metrics from the driver on
-    ``metrics_host`` (default ``services.bind_host``) while training runs; the row passed to
-    ``on_progress`` then carries ``metrics_port``. ``grpc_port`` (0: a free port) serves the
-    ``sagmcs.v1.Evaluator`` API from the driver over the live run directory, with every
-    component's state, pid and restarts in the status; ``grpc_token`` (a bearer token) and
-    ``grpc_tls`` (a :class:`services.grpc_server.TlsConfig`) protect it. ``tensorboard`` also
-    writes the curves to ``run_dir/tensorboard``."""
-    cfg = with_episodes(cfg, episodes)
-    N = int(num_actors or cfg.services.num_actors)
-    S = int(num_shards or cfg.services.num_shards)
-    _check_arguments(cfg, N, S, duration, metrics_port, grpc_port)
+                      tensorboard: bool = False) -> DistributedResult:
+    """Trains ``cfg`` into ``run_dir`` until ``learning.episodes`` are played or for
+    ``duration`` seconds, with ``services.num_actors`` rollout actors and
+    ``services.num_shards`` replay shards, on the Ray cluster at ``address`` (None: a new local
+    one). ``endpoints`` says what it serves meanwhile; the row passed to ``on_progress`` carries
+    the bound ``metrics_port`` and ``grpc_port``, and the gRPC status every component's state, pid
+    and restarts. ``tensorboard`` also writes the curves to ``run_dir/tensorboard``."""
+    _check_arguments(cfg, duration, endpoints)
     run = RunDir(run_dir)
     run.prepare(cfg, resume=resume)
     started_ray = driving = False
@@ -95,10 +103,8 @@ def train_distributed(cfg: Config, run_dir: str | Path, num_actors: int | None =
             from sagmcs.train.checkpoint import load_checkpoint
             load_checkpoint(run.latest_checkpoint(), expect=cfg)
         started_ray = start_ray(address)
-        service = build_service(cfg, run, N, S, resume, publish_every)
-        host = metrics_host or cfg.services.bind_host
-        with _endpoints(service, run, host, metrics_port, grpc_port, grpc_token, grpc_tls) as (
-                exporter, ports):
+        service = build_service(cfg, run, resume)
+        with _endpoints(service, run, endpoints, cfg.services.bind_host) as (exporter, ports):
             counters = Counters()
             stored = ray.get(service.learner.handle.resumed_counters.remote()) if resume else {}
             if stored:
@@ -106,8 +112,7 @@ def train_distributed(cfg: Config, run_dir: str | Path, num_actors: int | None =
             loop = TrainingLoop(cfg, run, counters, on_progress, duration,
                                 tensorboard)
             driving = True
-            driver = Driver(cfg, run, service, loop,
-                            updates_per_call or max(1, round(cfg.updates_per_episode)),
+            driver = Driver(cfg, run, service, loop, max(1, round(cfg.updates_per_episode)),
                             exporter, lambda: ports)
             return driver.run()
     except BaseException:
@@ -119,31 +124,29 @@ def train_distributed(cfg: Config, run_dir: str | Path, num_actors: int | None =
             ray.shutdown()
 
 
-def _check_arguments(cfg: Config, num_actors: int, num_shards: int, duration: float | None,
-                     metrics_port: int | None, grpc_port: int | None) -> None:
-    if num_actors < 1 or num_shards < 1:
-        raise ValueError(f"num_actors and num_shards must be >= 1, got {num_actors} and {num_shards}")
+def _check_arguments(cfg: Config, duration: float | None, endpoints: Endpoints) -> None:
     if cfg.learning.demo_fraction > 0:
         raise ValueError("learning.demo_fraction: demonstrations are a serial-trainer option for "
                          "now; train with --serial or set it to 0")
     if duration is not None and not 0 < duration < float("inf"):     # nan fails both
         raise ValueError(f"duration: expected seconds > 0, got {duration}")
-    for name, value in (("metrics_port", metrics_port), ("grpc_port", grpc_port)):
+    for name in ("metrics_port", "grpc_port"):
+        value = getattr(endpoints, name)
         if value is not None and not 0 <= value <= 65535:
             raise ValueError(f"{name}: expected a port in [0, 65535], got {value}")
 
 
-def build_service(cfg: Config, run: RunDir, num_actors: int, num_shards: int, resume: bool,
-                  publish_every: int | None = None) -> Service:
-    """The weights store, S replay shards, the learner, N rollout actors and the evaluator, each
-    a supervised :class:`Component`; waits until every one answers."""
+def build_service(cfg: Config, run: RunDir, resume: bool) -> Service:
+    """The weights store, ``services.num_shards`` replay shards, the learner,
+    ``services.num_actors`` rollout actors and the evaluator, each a supervised
+    :class:`Component`; waits until every one answers."""
     from sagmcs.models import build_model
     from services.evaluator import EvaluatorActor
     from services.learner import LearnerActor
     from services.replay_shard import ReplayShard, shard_capacity
     from services.rollout import RolloutActor, WeightsStore
 
-    ln, S = cfg.learning, num_shards
+    ln, S = cfg.learning, cfg.services.num_shards
     hidden = getattr(build_model(cfg.model, cfg.env), "hidden_size", 0)
     capacity = shard_capacity(cfg, S, hidden)
     spi = cfg.replay.samples_per_insert
@@ -156,11 +159,11 @@ def build_service(cfg: Config, run: RunDir, num_actors: int, num_shards: int, re
     floor = [0]          # the highest weights version seen, for a re-created learner
     learner = Component("learner", lambda: LearnerActor.options(num_gpus=gpus).remote(
         cfg, str(run.path), store, [s.handle for s in shards],
-        publish_every or max(1, round(cfg.updates_per_episode)),
+        max(1, round(cfg.updates_per_episode)),
         resume or run.latest_checkpoint() is not None,     # a re-created learner resumes
         version_floor=floor[0]))
     actors = [Component(f"rollout-{i}", lambda i=i: RolloutActor.remote(cfg, i))
-              for i in range(num_actors)]
+              for i in range(cfg.services.num_actors)]
     service = Service(store, shards, learner, actors,
                       Component("evaluator", lambda: EvaluatorActor.remote(cfg)), floor)
     components = service.components()
@@ -179,12 +182,13 @@ def learner_gpus(cfg: Config) -> int:
 
 
 @contextlib.contextmanager
-def _endpoints(service: Service, run: RunDir, host: str, metrics_port: int | None,
-               grpc_port: int | None, token: str | None, tls):
+def _endpoints(service: Service, run: RunDir, endpoints: Endpoints, default_host: str):
     """The Prometheus exporter and the gRPC API while training runs: yields (exporter or None,
     {"metrics_port": …, "grpc_port": …} of what is served)."""
     exporter = server = None
     ports: dict[str, int] = {}
+    host, metrics_port, grpc_port = (endpoints.host or default_host, endpoints.metrics_port,
+                                     endpoints.grpc_port)
     try:
         if metrics_port is not None:
             from services.metrics import MetricsExporter
@@ -204,8 +208,8 @@ def _endpoints(service: Service, run: RunDir, host: str, metrics_port: int | Non
                 {"name": c.name, "state": c.state, "pid": c.pid or 0, "restarts": c.restarts}
                 for c in service.components()],
                 weights=lambda: fetch_weights(service.store, -2, timeout=10.0))  # the latest
-            server, ports["grpc_port"] = serve(source, host=host, port=grpc_port, token=token,
-                                               tls=tls)
+            server, ports["grpc_port"] = serve(source, host=host, port=grpc_port,
+                                               token=endpoints.token, tls=endpoints.tls)
             print(f"gRPC API on {host}:{ports['grpc_port']}", file=sys.stderr)
         yield exporter, ports
     finally:
@@ -234,24 +238,25 @@ def run_from_args(args) -> int:
 
     run_dir = None
     try:
-        if args.envs_per_actor is not None:
-            args.set = (args.set or []) + [f"services.envs_per_actor={args.envs_per_actor}"]
-        cfg = config_from_args(args)
+        for flag in ("envs_per_actor", "num_actors", "num_shards"):
+            if getattr(args, flag) is not None:
+                args.set = (args.set or []) + [f"services.{flag}={getattr(args, flag)}"]
+        cfg = with_episodes(config_from_args(args), args.episodes)
         host = args.host or cfg.services.bind_host
         metrics_port = cfg.services.metrics_port if args.metrics_port == CONFIG_PORT else args.metrics_port
         grpc_port = cfg.services.grpc_port if args.grpc_port == CONFIG_PORT else args.grpc_port
         token, tls = security_from_args(args, host if grpc_port is not None
                                         else "127.0.0.1")     # no API served: nothing to guard
         run_dir = Path(args.run_dir or f"runs/{cfg.preset}-{time.strftime('%Y%m%d-%H%M%S')}")
-        total = None if args.duration is not None else with_episodes(cfg, args.episodes).learning.episodes
+        total = None if args.duration is not None else cfg.learning.episodes
         with _progress_bar(total, args.json) as (progress, on_progress):
             try:
                 with stop_on_signals() as stopped:
                     result = train_distributed(
-                        cfg, run_dir, args.num_actors, args.num_shards, args.episodes,
-                        args.duration, args.address, args.resume, on_progress,
-                        metrics_port=metrics_port, metrics_host=host, grpc_port=grpc_port,
-                        grpc_token=token, grpc_tls=tls, tensorboard=args.tensorboard)
+                        cfg, run_dir, resume=args.resume, duration=args.duration,
+                        address=args.address, on_progress=on_progress,
+                        endpoints=Endpoints(metrics_port, grpc_port, host, token, tls),
+                        tensorboard=args.tensorboard)
             except BaseException:
                 if not progress.tasks[0].completed:
                     progress.live.transient = True   # failed at start-up: the error line, no bar
@@ -262,7 +267,7 @@ def run_from_args(args) -> int:
     except TrainingFailed as exc:
         print(f"sagmcs train: error: {exc}; run directory {run_dir}", file=sys.stderr)
         return 1
-    code = report_training(with_episodes(cfg, args.episodes), result, run_dir, args.json,
+    code = report_training(cfg, result, run_dir, args.json,
                            extra={"restarts": result.restarts, "components": result.components},
                            footer=f"  (restarts: {result.restarts['total']})")
     return 128 + stopped["signal"] if result.interrupted and stopped["signal"] else code

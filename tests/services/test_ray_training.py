@@ -23,7 +23,7 @@ from sagmcs.train import checkpoint as ckpt  # noqa: E402
 from sagmcs.train.serial import evaluate_network, train_serial, with_episodes  # noqa: E402
 from services.api import evaluator_pb2 as pb  # noqa: E402
 from services.api import evaluator_pb2_grpc as pb_grpc  # noqa: E402
-from services.launcher import train_distributed  # noqa: E402
+from services.launcher import Endpoints, train_distributed  # noqa: E402
 from sagmcs.replay import concat_batches  # noqa: E402
 from sagmcs.rollout import play_episodes  # noqa: E402
 from services.learner import split  # noqa: E402
@@ -32,11 +32,12 @@ from services.replay_shard import ReplayShard  # noqa: E402
 pytestmark = pytest.mark.slow
 
 QUICK = ["env.episode_length=10", "replay.min_size=20", "learning.batch_size=8",
-         "eval.episodes=2", "eval.interval_updates=40", "replay.samples_per_insert=1.6"]
+         "eval.episodes=2", "eval.interval_updates=40", "replay.samples_per_insert=1.6",
+         "services.num_actors=2", "services.num_shards=2"]
 
 
-def quick_cfg(*extra):
-    return load_config("tiny", QUICK + list(extra))
+def quick_cfg(*extra, episodes=None):
+    return with_episodes(load_config("tiny", QUICK + list(extra)), episodes)
 
 
 def test_cli_routes_train_to_the_launcher():
@@ -127,9 +128,8 @@ def first_run(cluster, tmp_path_factory):
                 else:
                     refusals.append(None)
 
-    result = train_distributed(quick_cfg(), path, num_actors=2, num_shards=2, episodes=24,
-                               on_progress=on_progress, metrics_port=0, grpc_port=0,
-                               grpc_token=TOKEN)
+    result = train_distributed(quick_cfg(episodes=24), path, on_progress=on_progress,
+                               endpoints=Endpoints(metrics_port=0, grpc_port=0, token=TOKEN))
     return path, result, rows, scraped, statuses, refusals
 
 
@@ -211,8 +211,7 @@ def test_resume_continues_counters(first_run, tmp_path):
     original, first, *_ = first_run
     path = tmp_path / "run"
     shutil.copytree(original, path)
-    result = train_distributed(quick_cfg(), path, num_actors=2, num_shards=2, episodes=32,
-                               resume=True)
+    result = train_distributed(quick_cfg(episodes=32), path, resume=True)
     assert result.counters.episodes == 32 and result.counters.env_steps == 320
     assert result.counters.updates > first.counters.updates
     evals = (path / "evaluations.jsonl").read_text().splitlines()
@@ -234,8 +233,8 @@ def test_killed_components_are_restarted(cluster, tmp_path):
                 assert killed[name] > 0
                 os.kill(killed[name], signal.SIGKILL)
 
-    result = train_distributed(quick_cfg("learning.checkpoint_interval_s=0.5"), tmp_path / "run",
-                               num_actors=2, num_shards=2, episodes=48, on_progress=on_progress)
+    result = train_distributed(quick_cfg("learning.checkpoint_interval_s=0.5", episodes=48),
+                               tmp_path / "run", on_progress=on_progress)
     assert killed
     assert result.counters.episodes == 48 and result.counters.updates > updates_at_kill[0]
     assert result.restarts == {"rollout": 1, "shard": 1, "learner": 1, "evaluator": 1, "total": 4}
