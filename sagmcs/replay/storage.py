@@ -24,6 +24,7 @@ from sagmcs.env.observe import State, observe
 from sagmcs.env.world import World
 from sagmcs.replay.episode import (STATE, STEP, WORLD, Episode, episode_fields, hidden_dtype_of,
                                    to_hidden, unpack_adjacency)
+from sagmcs.replay.samplers import Sampler, uniform
 
 OBS_KEYS = ("local", "satellite", "satellite_cell", "self")
 
@@ -251,9 +252,10 @@ class CompactReplay:
 
     # ------------------------------------------------------------------ sampling
     def sample(self, batch_size: int, rng: np.random.Generator | int | None = None,
-               n_step: int = 1, gamma: float = 1.0) -> dict:
-        """A batch of ``batch_size`` transitions drawn uniformly (with replacement) from the live
-        ones, with observations rendered now:
+               n_step: int = 1, gamma: float = 1.0, sampler: Sampler = uniform) -> dict:
+        """A batch of ``batch_size`` transitions that ``sampler`` picks from the live ones
+        (default uniformly, with replacement; see :mod:`sagmcs.replay.samplers`), with
+        observations rendered now:
 
         ``obs``/``next_obs`` (dicts: local (B,U,3,S,S), satellite (B,3,Ls,Ls), satellite_cell
         (B,U,2) int64, self (B,U,D)), ``adjacency``/``next_adjacency`` (B,U,U) bool, ``actions``
@@ -279,7 +281,12 @@ class CompactReplay:
             rng = np.random.default_rng(rng)
         if int(n_step) != n_step or n_step < 1:
             raise ValueError(f"n_step: expected an integer >= 1, got {n_step!r}")
-        k = rng.integers(0, self._used, int(batch_size))
+        k = np.asarray(sampler(self._used, int(batch_size), rng))
+        if k.shape != (batch_size,) or k.dtype.kind not in "iu" or k.min() < 0 \
+                or k.max() >= self._used:
+            raise ValueError(f"sampler: expected {batch_size} integer offsets in "
+                             f"[0, {self._used}), got {k.dtype} {k.shape} in "
+                             f"[{k.min() if k.size else '–'}, {k.max() if k.size else '–'}]")
         return self._gather((self._head + k) % self.capacity, int(n_step), float(gamma))
 
     def _gather(self, rows: np.ndarray, n_step: int = 1, gamma: float = 1.0) -> dict:

@@ -11,8 +11,8 @@ import pytest
 from sagmcs.config import load_config
 from sagmcs.env.batched import SagMcsEnv
 from sagmcs.env.physics import NUM_ACTIONS
-from sagmcs.replay import (CompactReplay, Episode, EpisodeCollector, full_obs_bytes_per_step,
-                           pack_adjacency, unpack_adjacency)
+from sagmcs.replay import (CompactReplay, Episode, EpisodeCollector, Recent,
+                           full_obs_bytes_per_step, pack_adjacency, uniform, unpack_adjacency)
 from sagmcs.replay.bench import bench_replay
 
 observe_mod = importlib.import_module("sagmcs.env.observe")
@@ -187,6 +187,34 @@ def test_seeded_sampling_is_reproducible():
     for key in OBS_KEYS:
         assert np.array_equal(r1["next_obs"][key], r2["next_obs"][key])
     assert not np.array_equal(a.sample(16)["t"], a.sample(16)["t"])  # own generator advances
+
+
+def test_a_sampler_picks_the_rows_and_is_checked():
+    """sample() renders exactly the live offsets a sampler returns (0 = the oldest transition);
+    Recent draws only from the newest window; a bad sampler output is one clear error."""
+    cfg, episodes, _ = run_episodes("tiny", 2, 4, seed=5)
+    T = cfg.env.episode_length
+    replay = CompactReplay(cfg.env, 1000, 4, seed=0)
+    for ep in episodes:
+        replay.add(ep)
+    everything = all_rows(replay)
+    picked = np.array([0, 1, T, 2 * T - 1, 5])
+    batch = replay.sample(5, sampler=lambda live, n, rng: picked)
+    for key in ("episode_id", "t", "actions", "rewards"):
+        assert np.array_equal(batch[key], everything[key][picked]), key
+    assert np.array_equal(batch["obs"]["local"], everything["obs"]["local"][picked])
+
+    newest = replay.sample(60, rng=1, sampler=Recent(T))            # the second episode only
+    assert set(newest["episode_id"]) == {everything["episode_id"][-1]}
+    assert Recent(10 ** 6)(len(replay), 50, np.random.default_rng(0)).max() < len(replay)
+    default = replay.sample(64, rng=3)
+    assert np.array_equal(default["t"], replay.sample(64, rng=3, sampler=uniform)["t"])
+    with pytest.raises(ValueError, match=r"sampler: expected 4 integer offsets in \[0, "):
+        replay.sample(4, sampler=lambda live, n, rng: np.full(n, live))
+    with pytest.raises(ValueError, match="sampler: expected 4 integer offsets"):
+        replay.sample(4, sampler=lambda live, n, rng: np.zeros(n, np.float64))
+    with pytest.raises(ValueError, match="window"):
+        Recent(0)
 
 
 def test_no_hidden_state_path():
