@@ -9,36 +9,51 @@ import numpy as np
 
 from sagmcs.config import Config, EnvConfig
 from sagmcs.env.batched import SagMcsEnv, resolve_config
-from sagmcs.env.physics import NUM_ACTIONS
+from sagmcs.policies import RandomPolicy
 from sagmcs.replay.episode import EpisodeCollector
 from sagmcs.replay.storage import CompactReplay, full_obs_bytes_per_step
+from sagmcs.rollout import play_episodes
+
+
+class _TimedCollector(EpisodeCollector):
+    """The collector, timing its own calls (``spent`` seconds)."""
+
+    spent = 0.0
+
+    def _timed(self, call, *args, **kw):
+        t0 = time.perf_counter()
+        try:
+            return call(*args, **kw)
+        finally:
+            self.spent += time.perf_counter() - t0
+
+    def start(self, *args, **kw):
+        return self._timed(super().start, *args, **kw)
+
+    def add(self, *args, **kw):
+        return self._timed(super().add, *args, **kw)
+
+    def finish(self, *args, **kw):
+        return self._timed(super().finish, *args, **kw)
+
+
+class _RandomWithHidden(RandomPolicy):
+    """Uniform random actions and random hidden states in [−1, 1], like a recurrent network's."""
+
+    def hidden_numpy(self, E: int, U: int) -> np.ndarray:
+        return self.rng.uniform(-1, 1, (E, U, self.hidden_size)).astype(np.float32)
 
 
 def collect_random(cfg: Config, num_envs: int, hidden_size: int, seed: int = 0,
                    hidden_dtype="float16"):
-    """One batch of episodes with uniform random actions and random hidden states in [−1, 1].
-    Returns (episodes, seconds spent inside the collector)."""
+    """One batch of episodes played by :func:`sagmcs.rollout.play_episodes` with uniform random
+    actions and random hidden states. Returns (episodes, seconds spent inside the collector)."""
     env = SagMcsEnv(cfg.env, cfg.reward, num_envs=num_envs, seed=seed)
-    rng = np.random.default_rng(seed)
-    E, U, H = num_envs, cfg.env.num_uavs, hidden_size
-    hid = (lambda: rng.uniform(-1, 1, (E, U, H)).astype(np.float32)) if H else (lambda: None)
-    collector = EpisodeCollector(env, H, hidden_dtype=hidden_dtype)
-    _, info = env.reset()
-    h = hid()
-    spent = time.perf_counter()
-    collector.start(info, h)
-    spent = time.perf_counter() - spent
-    for _ in range(cfg.env.episode_length):
-        actions = rng.integers(0, NUM_ACTIONS, (E, U))
-        _, reward, _, _, info = env.step(actions)
-        h = hid()
-        t0 = time.perf_counter()
-        collector.add(actions, reward, info, h)
-        spent += time.perf_counter() - t0
-    t0 = time.perf_counter()
-    episodes = collector.finish(weights_version=0)
-    spent += time.perf_counter() - t0
-    return episodes, spent
+    policy = _RandomWithHidden(env, seed=seed)
+    policy.hidden_size = hidden_size
+    collector = _TimedCollector(env, hidden_size, hidden_dtype=hidden_dtype)
+    episodes, _ = play_episodes(env, policy, seed, hidden_size, collector=collector)
+    return episodes, collector.spent
 
 
 def bench_replay(env_cfg: str | Config | EnvConfig, hidden_size: int, batch_size: int,
