@@ -195,3 +195,30 @@ def test_sample_passes_rng_n_step_and_gamma_to_both_replays():
     np.testing.assert_array_equal(a["actions"], b["actions"])          # the caller's rng decides
     steps = np.minimum(3, cfg.env.episode_length - a["t"])
     np.testing.assert_allclose(a["discount"], 0.5 ** steps)            # every row is 3-step, γ 0.5
+
+
+def test_wrapped_policy_flies_demo_envs_greedily_and_keeps_the_networks_hidden_state():
+    """wrap(): the demo envs' rows are greedy's, the other rows the policy's own; reset and
+    hidden_numpy pass through to the policy (stored hidden states stay the network's)."""
+    from sagmcs.learning.actor import NetworkActor
+    from sagmcs.models import build_model
+    cfg = load_config("tiny", ["learning.demo_fraction=0.5"])
+    env = SagMcsEnv(cfg.env, cfg.reward, num_envs=4, seed=0)
+    actor = NetworkActor(cfg, build_model(cfg.model, cfg.env), seed=0, mode="eval")
+    demo = Demonstrations(cfg, env, actor.model.hidden_size)
+    assert demo.num_demo_envs == 2
+    wrapped = demo.wrap(actor)
+    assert wrapped is not actor
+    obs, info = env.reset(seed=5)
+    twin = NetworkActor(cfg, build_model(cfg.model, cfg.env), seed=0, mode="eval")
+    twin.model.load_state_dict(actor.model.state_dict())
+    actions = wrapped.act(obs, info)
+    own = twin.act(obs, info)
+    assert np.array_equal(actions[:2], GreedyPolicy(env).act(obs, info)[:2])
+    assert np.array_equal(actions[2:], own[2:])
+    h = wrapped.hidden_numpy(4, cfg.env.num_uavs)
+    assert np.array_equal(h, actor.hidden_numpy(4, cfg.env.num_uavs)) and h.any()
+    wrapped.reset()
+    assert actor.hidden is None
+    off = Demonstrations(load_config("tiny"), env, actor.model.hidden_size)
+    assert off.wrap(actor) is actor

@@ -217,6 +217,22 @@ def test_a_sampler_picks_the_rows_and_is_checked():
         Recent(0)
 
 
+def test_stats_count_what_was_added_and_what_is_live():
+    cfg, episodes, _ = run_episodes("tiny", 2, 4, seed=5)
+    T = cfg.env.episode_length
+    replay = CompactReplay(cfg.env, T + T // 2, 4)         # room for one episode and a half
+    assert replay.stats() == {"steps": 0, "episodes": 0, "capacity_steps": T + T // 2,
+                              "episodes_added": 0, "steps_added": 0, "nbytes": replay.nbytes(),
+                              "stored_nbytes": 0}
+    for ep in episodes:
+        replay.add(ep)
+    stats = replay.stats()
+    assert stats["episodes_added"] == 2 and stats["steps_added"] == 2 * T
+    assert stats["steps"] == T and stats["episodes"] == 1            # the first was evicted
+    assert stats["stored_nbytes"] == replay.stored_nbytes() > 0
+    assert stats["nbytes"] == replay.nbytes() >= stats["stored_nbytes"]
+
+
 def test_no_hidden_state_path():
     cfg, episodes, rec = run_episodes("tiny", 2, 0, seed=4)
     assert all(ep.hidden is None and ep.hidden_size == 0 for ep in episodes)
