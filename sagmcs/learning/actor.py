@@ -33,7 +33,6 @@ class NetworkActor(Policy):
         self.alpha = float(cfg.learning.alpha_init)
         self.version = 0
         self.hidden: torch.Tensor | None = None
-        self.batch_shape: tuple[int, int] | None = None
 
     def load_weights(self, weights: dict[str, torch.Tensor], version: int,
                      alpha: float | None = None) -> None:

@@ -105,7 +105,7 @@ def test_policy_weights_are_a_detached_cpu_copy(kind):
 
 
 def _actor(kind, mode="train", seed=0):
-    cfg = load_config("tiny", KINDS[kind])
+    cfg = load_config("tiny", KINDS[kind] + ["learning.epsilon_soft_floor=0.02"])
     model = build_model(cfg.model, cfg.env)
     return cfg, NetworkActor(cfg, model, seed=seed, mode=mode)
 
@@ -114,7 +114,7 @@ def _actor(kind, mode="train", seed=0):
 def test_set_progress_follows_the_schedule_of_the_kind(kind):
     cfg, actor = _actor(kind)
     ln = cfg.learning
-    assert actor.epsilon == ln.epsilon_start
+    assert actor.epsilon == ln.epsilon_start and actor.version == 0 and actor.hidden is None
     for p in (0.0, 0.3, 0.7, 1.0):
         actor.set_progress(p)
         if kind in ("ms_sdrgn", "maac"):

@@ -4,7 +4,6 @@ tests that append evaluations work on a copy) and helpers for servers on 127.0.0
 from __future__ import annotations
 
 import shutil
-import socket
 from pathlib import Path
 
 import pytest
@@ -33,12 +32,3 @@ def run_copy(trained_run, tmp_path) -> Path:
     """A private copy of the trained run directory (tests may append to it)."""
     return Path(shutil.copytree(trained_run[0], tmp_path / "run"))
 
-
-@pytest.fixture
-def free_port():
-    """A function returning a TCP port on 127.0.0.1 that nothing listens on."""
-    def pick() -> int:
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-            s.bind(("127.0.0.1", 0))
-            return s.getsockname()[1]
-    return pick

@@ -21,10 +21,32 @@ def prometheus(require_tool) -> str:
     return require_tool("prometheus", ".ci/run installs Debian's prometheus package")
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def start_prometheus(prometheus, config, data, tries=3):
+    """(process, web port) of a Prometheus server that came up. Prometheus cannot bind port 0 and
+    report it, so a free port is picked here; when another process took it meanwhile (Prometheus
+    exits with "address already in use"), the next try picks another."""
+    for _ in range(tries):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        proc = subprocess.Popen([prometheus, f"--config.file={config}",
+                                 f"--storage.tsdb.path={data}",
+                                 f"--web.listen-address=127.0.0.1:{port}"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and proc.poll() is None:
+            try:
+                urllib.request.urlopen(f"http://127.0.0.1:{port}/-/ready", timeout=5).read()
+                return proc, port
+            except OSError:
+                time.sleep(0.5)             # not listening yet (or not ready: 503)
+        err = proc.stderr.read().decode() if proc.poll() is not None else ""
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        if "address already in use" not in err:
+            raise AssertionError(f"Prometheus did not come up: {err[-2000:]}")
+    raise AssertionError(f"Prometheus found no free port in {tries} tries")
 
 
 def test_prometheus_scrapes_the_exporter(tmp_path, prometheus):
@@ -35,14 +57,10 @@ def test_prometheus_scrapes_the_exporter(tmp_path, prometheus):
                                      "drained_share": {"mean": 0.125, "std": 0.0},
                                      "r_charge": {"mean": -0.75, "std": 0.25}})
     exporter.update_from_training({"updates": 37, "env_steps": 1200, "loss": 0.5})
-    web_port = free_port()
     config = tmp_path / "prometheus.yml"
     config.write_text("global:\n  scrape_interval: 1s\nscrape_configs:\n  - job_name: sagmcs\n"
                       f"    static_configs:\n      - targets: ['127.0.0.1:{metrics_port}']\n")
-    proc = subprocess.Popen([prometheus, f"--config.file={config}",
-                             f"--storage.tsdb.path={tmp_path / 'data'}",
-                             f"--web.listen-address=127.0.0.1:{web_port}"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc, web_port = start_prometheus(prometheus, config, tmp_path / "data")
     try:
         def query(expr):
             url = (f"http://127.0.0.1:{web_port}/api/v1/query?"
