@@ -11,6 +11,7 @@ import ray
 from sagmcs.env.metrics import summarize
 from sagmcs.train.checkpoint import save_policy
 from sagmcs.train.serial import evaluate_network
+from services.faults import FaultPoint
 from services.rollout import fetch_weights
 
 
@@ -21,6 +22,8 @@ class EvaluatorActor:
         torch.set_num_threads(1)
         self.cfg = cfg
         self.version, self.alpha, self.weights = -1, None, None
+        self.fault = FaultPoint("evaluator")
+        FaultPoint("evaluator-start").tick()
 
     def pid(self) -> int:
         return os.getpid()
@@ -29,6 +32,7 @@ class EvaluatorActor:
                  dropout: float | None = None) -> dict[str, Any] | None:
         """{"weights_version", "summary"} of the latest weights in ``store`` (handed over per call,
         see ``RolloutActor.run``), or None before any publication."""
+        self.fault.tick()
         found = fetch_weights(store, self.version)
         if found is not None:
             self.version, self.alpha, self.weights = found

@@ -1,8 +1,10 @@
 """Fault injection for chaos tests and drills; off unless ``SAGMCS_FAULT`` is set.
 
 ``SAGMCS_FAULT=rollout:3`` makes each rollout actor's 3rd ``run`` call raise
-:class:`InjectedFault`, and ``learner:N`` the learner's N-th ``train`` call: a bug-type
-exception inside a Ray task, as opposed to a crash (which the tests produce by killing a process).
+:class:`InjectedFault`, ``learner:N`` the learner's N-th ``train`` call, ``shard:N`` each replay
+shard's N-th ``stats`` call, ``evaluator:N`` the evaluator's N-th ``evaluate`` call and
+``evaluator-start:1`` its constructor: a bug-type exception inside a Ray task, as opposed to a
+crash (which the tests produce by killing a process).
 The driver then stops training, writes a final checkpoint and reports the component and error.
 """
 

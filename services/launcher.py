@@ -167,9 +167,19 @@ def build_service(cfg: Config, run: RunDir, resume: bool) -> Service:
     service = Service(store, shards, learner, actors,
                       Component("evaluator", lambda: EvaluatorActor.remote(cfg)), floor)
     components = service.components()
-    for c, pid in zip(components, ray.get([c.handle.pid.remote() for c in components])):
-        c.seen(pid)
+    for c in components:
+        try:
+            c.seen(ray.get(c.handle.pid.remote()))
+        except ray.exceptions.RayActorError as exc:     # its constructor raised: a bug
+            raise TrainingFailed(f"{c.name} failed to start: {_last_line(exc)}") from None
     return service
+
+
+def _last_line(exc: BaseException) -> str:
+    """``Type: message`` of the error at the end of a Ray actor's creation traceback."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    kind, _, message = (lines[-1] if lines else type(exc).__name__).partition(": ")
+    return f"{kind.rsplit('.', 1)[-1]}: {message}" if message else kind
 
 
 def learner_gpus(cfg: Config) -> int:
@@ -265,7 +275,9 @@ def run_from_args(args) -> int:
         print(f"sagmcs train: error: {exc}", file=sys.stderr)
         return 2
     except TrainingFailed as exc:
-        print(f"sagmcs train: error: {exc}; run directory {run_dir}", file=sys.stderr)
+        kept = run_dir is not None and (run_dir / "config.json").exists()
+        where = f"; run directory {run_dir}" if kept else ""
+        print(f"sagmcs train: error: {exc}{where}", file=sys.stderr)
         return 1
     code = report_training(cfg, result, run_dir, args.json,
                            extra={"restarts": result.restarts, "components": result.components},

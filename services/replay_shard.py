@@ -19,6 +19,7 @@ import numpy as np
 import ray
 
 from sagmcs.replay import CompactReplay, RateLimiter
+from services.faults import FaultPoint
 
 
 def shard_capacity(cfg, num_shards: int, hidden_size: int) -> int:
@@ -51,6 +52,7 @@ class ReplayShard:
         self.inserts = self.samples = self.insert_timeouts = self.sample_timeouts = 0
         self.episodes = 0
         self.started = time.time()
+        self.fault = FaultPoint("shard")
 
     def _condition(self) -> asyncio.Condition:
         if self.cond is None:
@@ -95,6 +97,7 @@ class ReplayShard:
         return batch
 
     async def stats(self) -> dict[str, Any]:
+        self.fault.tick()
         return {"index": self.index, "pid": os.getpid(), "size": len(self.replay),
                 "episodes": self.replay.num_episodes, "inserts": self.inserts,
                 "samples": self.samples, "inserted_steps": self.limiter.inserted,

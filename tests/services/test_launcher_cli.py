@@ -94,6 +94,8 @@ def test_joins_a_cluster_started_by_ray_start(tmp_path):
 @pytest.mark.parametrize("fault, component, kept", [
     ("rollout:3", "rollout-", "final checkpoint written"),
     ("learner:4", "learner", "the last periodic checkpoint is kept"),
+    ("shard:2", "shard-", "final checkpoint written"),
+    ("evaluator:1", "evaluator", "final checkpoint written"),
 ])
 def test_a_bug_in_an_actor_task_stops_training_cleanly(tmp_path, fault, component, kept):
     run = tmp_path / "run"
@@ -113,11 +115,23 @@ def test_a_bug_in_an_actor_task_stops_training_cleanly(tmp_path, fault, componen
     assert proc.stdout == ""                        # no result table for a failed run
     _, payload = ckpt.load_checkpoint(run / "checkpoints" / "latest.pt")
     rows = (run / "training.jsonl").read_text().splitlines()
-    if fault.startswith("rollout"):
+    if not fault.startswith("learner"):
         assert payload["counters"]["episodes"] > 0 and len(rows) > before
         assert payload["counters"]["episodes"] == json.loads(rows[-1])["episode"]
     else:
         assert payload["counters"]["episodes"] == 8      # the checkpoint from before the fault
+
+
+def test_a_component_that_fails_to_start_is_one_line_and_leaves_no_run(tmp_path):
+    run = tmp_path / "run"
+    proc = _train(run, "--episodes", "8", env={"SAGMCS_FAULT": "evaluator-start:1"})
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    error = [line for line in proc.stderr.splitlines() if line.startswith("sagmcs train: error:")]
+    assert error == ["sagmcs train: error: evaluator failed to start: InjectedFault: injected by "
+                     "SAGMCS_FAULT at call 1"], proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr
+    assert not (run / "config.json").exists()   # a new run that never started: the same
+    #                                             command can run again
 
 
 @pytest.mark.parametrize("flags", [
