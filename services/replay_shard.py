@@ -25,11 +25,13 @@ from services.faults import FaultPoint
 def shard_capacity(cfg, num_shards: int, hidden_size: int) -> int:
     """Env steps one shard holds: ``replay.capacity / S``, lowered so that the shard's arrays fit
     ``replay.max_bytes / S``."""
-    steps = max(cfg.env.episode_length, cfg.replay.capacity // num_shards)
-    probe = CompactReplay(cfg.env, steps, hidden_size)      # np.empty: nothing is touched
+    T = cfg.env.episode_length
+    steps = max(T, cfg.replay.capacity // num_shards)
     budget = cfg.replay.max_bytes / num_shards
-    if probe.nbytes() > budget:
-        steps = max(cfg.env.episode_length, int(steps * budget / probe.nbytes()))
+    # np.empty arrays: probing a size touches nothing. The slot pool makes bytes a little more
+    # than linear in steps, so a proportional cut can overshoot: cut again until it fits.
+    while steps > T and (nbytes := CompactReplay(cfg.env, steps, hidden_size).nbytes()) > budget:
+        steps = max(T, int(steps * budget / nbytes) - 1)
     return int(steps)
 
 

@@ -261,6 +261,28 @@ def test_comm_dropout_extremes(helpers, preset):
                                                              A.shape))
 
 
+def test_env_trajectory_does_not_depend_on_the_batch_under_dropout(helpers):
+    """Env i of a batch of 4 and env i of a batch of 2, same seed and the same actions for it,
+    at comm dropout 0.5: the same world, observations, links, rewards and metrics, step by step
+    (its links are drawn from its own generator, not from one shared by the batch)."""
+    big = _env(helpers, num_envs=4, comm_dropout=0.5)
+    small = _env(helpers, num_envs=2, comm_dropout=0.5)
+    ob, ib = big.reset(seed=9)
+    os_, is_ = small.reset(seed=9)
+    rng = np.random.default_rng(0)
+    dropped = 0
+    for step in range(12):
+        for k in ob:
+            np.testing.assert_array_equal(ob[k][:2], os_[k][:2], err_msg=f"{k} at step {step}")
+        np.testing.assert_array_equal(ib["adjacency"][:2], is_["adjacency"][:2])
+        acts = _actions(big, rng)
+        ob, rb, _, _, ib = big.step(acts)
+        os_, rs, _, _, is_ = small.step(acts[:2])
+        np.testing.assert_array_equal(rb[:2], rs)
+        dropped += int((~ib["adjacency"][:2]).sum())
+    assert dropped > 0                                  # not every pair was linked
+
+
 def test_comm_dropout_zero_links_everyone_in_range(helpers):
     """A hand-made state with all UAVs inside R_comm of each other and no dropout: complete graph."""
     cfg = helpers.scene_config("tiny", comm_dropout=0.0)

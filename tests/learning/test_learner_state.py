@@ -173,3 +173,21 @@ def test_load_weights_sets_the_weights_version_and_alpha():
     actor.load_weights(weights, version=8)
     assert actor.version == 8 and actor.alpha == 0.25          # alpha kept when not given
     assert actor.alpha != cfg.learning.alpha_init
+
+
+@pytest.mark.parametrize("kind", list(KINDS))
+def test_the_target_network_gets_no_gradient_and_moves_only_at_a_sync(kind):
+    cfg = load_config("tiny", KINDS[kind] + ["learning.batch_size=8",
+                                             "learning.target_update_interval=3"])
+    learner = make_learner(cfg)
+    replay = _replay(cfg, getattr(learner.model, "hidden_size", 0))
+    before = {k: v.clone() for k, v in learner.target.state_dict().items()}
+    rng = np.random.default_rng(0)
+    for update in (1, 2):
+        learner.update(replay.sample(8, rng))
+        assert all(p.grad is None for p in learner.target.parameters()), update
+        assert not any(p.requires_grad for p in learner.target.parameters())
+        _same(learner.target.state_dict(), before, f"target after update {update}")
+    assert any(p.grad is not None for p in learner.model.parameters())    # the online one learns
+    learner.update(replay.sample(8, rng))                                  # update 3: the sync
+    _same(learner.target.state_dict(), learner.model.state_dict(), "target after the sync")
