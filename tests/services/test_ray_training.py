@@ -222,12 +222,16 @@ def test_killed_components_are_restarted(cluster, tmp_path):
     """A rollout actor, a replay shard, the learner and the evaluator killed by process id mid-run:
     training goes on, each restart is counted once, the learner resumes from its checkpoint."""
     names = ("rollout-0", "shard-0", "learner", "evaluator")
-    killed, updates_at_kill = {}, []
+    killed, updates_at_kill, shard0 = {}, [], {"at_kill": None, "after": []}
 
     def on_progress(row):
         comps = {c["name"]: c for c in row.get("components", [])}
-        if not killed and row.get("episode", 0) >= 12 and comps:
+        if killed:
+            shard0["after"].append((row.get("replay_size") or {}).get("0"))
+        if not killed and row.get("episode", 0) >= 12 and comps \
+                and (row.get("replay_size") or {}).get("0", 0) > 0:
             updates_at_kill.append(row["updates"])
+            shard0["at_kill"] = (row.get("replay_size") or {}).get("0")
             for name in names:
                 killed[name] = comps[name]["pid"]
                 assert killed[name] > 0
@@ -243,6 +247,9 @@ def test_killed_components_are_restarted(cluster, tmp_path):
         assert comps[name]["restarts"] == 1 and comps[name]["pid"] not in (0, pid)
     assert comps["learner"]["recreated"] == 1          # max_restarts=0: re-created, resumed
     assert comps["rollout-1"]["restarts"] == 0 and comps["shard-1"]["restarts"] == 0
+    # the restarted shard came back empty and refilled: a size below the one at the kill
+    assert shard0["at_kill"], "no size of shard 0 before the kill"
+    assert min(x for x in shard0["after"] if x is not None) < shard0["at_kill"], shard0
     assert result.final is not None
     rows = [json.loads(x) for x in (tmp_path / "run" / "training.jsonl").read_text().splitlines()]
     assert rows[-1]["restarts"]["total"] == 4
