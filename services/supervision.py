@@ -66,10 +66,11 @@ class Component:
 
     def recreate(self) -> None:
         """Kills the actor (if Ray has not) and makes a new one under a new handle."""
-        try:
-            ray.kill(self.handle, no_restart=True)
-        except Exception:
-            pass
+        if isinstance(self.handle, ray.actor.ActorHandle):
+            try:
+                ray.kill(self.handle, no_restart=True)
+            except Exception:       # already gone
+                pass
         self.handle = self.make()
         self.failures = 0
         self.recreated += 1

@@ -1,7 +1,7 @@
 """The supervision rules of services/supervision.py (DESIGN §4.5), call by call: which failures
-count a restart, when a component is re-created, what a recovered call resets. The components
-here are plain objects (``ray.kill`` of a non-actor is the "already dead" case it tolerates); the
-kills of real actors are tests/services/test_ray_training.py and test_chaos.py."""
+count a restart, when a component is re-created, what a recovered call resets. The handles here
+are plain objects (re-creation kills only Ray actors, so no cluster starts); the kills of real
+actors are tests/services/test_ray_training.py and test_chaos.py."""
 
 import itertools
 
