@@ -88,15 +88,21 @@ def series(samples: list[dict[str, Any]]) -> dict[str, list[tuple[float, float]]
 
 
 def summarize(samples: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per series: first, last and peak MiB, and growth per hour over the whole run and over its
-    second half (after the replay's fill, which is expected growth)."""
+    """Per series: first, last and peak MiB, and growth per hour over the whole run, over its
+    second half, and after the replay filled (from the first sample at its largest size: the
+    fill itself is expected growth, within the replay's byte budget)."""
+    steps = [s.get("replay_steps", 0) for s in samples]
+    full_from = next((s["minutes"] for s, n in zip(samples, steps) if n == max(steps)), None) \
+        if steps and max(steps) > 0 else None
     rows = []
     for name, points in series(samples).items():
         half = [p for p in points if p[0] >= points[-1][0] / 2]
+        filled = [p for p in points if full_from is not None and p[0] >= full_from]
         rows.append({"name": name, "first_mib": points[0][1], "last_mib": points[-1][1],
                      "peak_mib": max(v for _, v in points),
                      "growth_mib_per_h": slope_per_hour(points),
-                     "second_half_growth_mib_per_h": slope_per_hour(half)})
+                     "second_half_growth_mib_per_h": slope_per_hour(half),
+                     "after_fill_growth_mib_per_h": slope_per_hour(filled)})
     return rows
 
 
@@ -176,7 +182,8 @@ def run(args) -> int:
     from rich.table import Table
     table = Table(title=f"soak, preset {report['preset']}, {report['minutes']:g} min, replay "
                         f"budget {report['replay_budget_mib']:.0f} MiB (commit {report['commit']})")
-    for col in ("component", "first MiB", "last MiB", "peak MiB", "MiB/h", "MiB/h 2nd half"):
+    for col in ("component", "first MiB", "last MiB", "peak MiB", "MiB/h", "MiB/h 2nd half",
+                "MiB/h replay full"):
         table.add_column(col, justify="right")
 
     def rate(x):
@@ -185,6 +192,7 @@ def run(args) -> int:
     for r in report["summary"]:
         table.add_row(r["name"], f"{r['first_mib']:.0f}", f"{r['last_mib']:.0f}",
                       f"{r['peak_mib']:.0f}", rate(r["growth_mib_per_h"]),
-                      rate(r["second_half_growth_mib_per_h"]))
+                      rate(r["second_half_growth_mib_per_h"]),
+                      rate(r["after_fill_growth_mib_per_h"]))
     console().print(table)
     return 0

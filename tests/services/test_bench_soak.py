@@ -21,13 +21,18 @@ def test_slope_is_the_least_squares_fit_in_mib_per_hour():
 
 def test_summary_keeps_a_restarted_component_by_name_and_skips_missing_samples():
     samples = [{"minutes": m, "rss_mib": {"learner": 400 + m, "shard-0": None if m == 1 else 300},
-                "object_store_mib": None} for m in (0, 1, 2, 3)]
-    rows = {r["name"]: r for r in summarize(samples)}
+                "object_store_mib": None, "replay_steps": min(m, 2) * 100} for m in (0, 1, 2, 3)]
+    samples.append({"minutes": 4, "rss_mib": {"learner": 410}, "object_store_mib": None,
+                    "replay_steps": 200})
+    rows = {r["name"]: r for r in summarize(samples[:4])}
     assert set(rows) == {"learner", "shard-0"}           # no object-store column without data
     assert rows["learner"]["growth_mib_per_h"] == pytest.approx(60.0)
     assert rows["learner"]["second_half_growth_mib_per_h"] == pytest.approx(60.0)
     assert rows["learner"]["first_mib"] == 400 and rows["learner"]["peak_mib"] == 403
     assert rows["shard-0"]["growth_mib_per_h"] == pytest.approx(0.0)
+    # the replay is full from minute 2: growth after that, (403 − 402) and then (410 − 403)
+    filled = {r["name"]: r for r in summarize(samples)}["learner"]["after_fill_growth_mib_per_h"]
+    assert filled == pytest.approx(slope_per_hour([(2, 402), (3, 403), (4, 410)]))
 
 
 @pytest.mark.slow
