@@ -41,7 +41,8 @@ def test_bench_soak_samples_every_component(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "services.cli", "bench", "soak", "--preset",
                            "tiny", "--minutes", "0.4", "--interval", "4", "--set",
                            "env.episode_length=10", "--set", "replay.min_size=20", "--set",
-                           "learning.batch_size=8", "--plot", str(png), "--json"],
+                           "learning.batch_size=8", "--set", "eval.episodes=1", "--set",
+                           "eval.interval_updates=40", "--plot", str(png), "--json"],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     report = json.loads(proc.stdout)
