@@ -209,6 +209,8 @@ def test_wrapped_policy_flies_demo_envs_greedily_and_keeps_the_networks_hidden_s
     assert demo.num_demo_envs == 2
     wrapped = demo.wrap(actor)
     assert wrapped is not actor
+    start = wrapped.hidden_numpy(4, cfg.env.num_uavs)          # before acting: zeros, (E, U, H)
+    assert start.shape == (4, cfg.env.num_uavs, actor.model.hidden_size) and not start.any()
     obs, info = env.reset(seed=5)
     twin = NetworkActor(cfg, build_model(cfg.model, cfg.env), seed=0, mode="eval")
     twin.model.load_state_dict(actor.model.state_dict())
