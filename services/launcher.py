@@ -55,16 +55,33 @@ def start_ray(address: str | None = None, num_cpus: int | None = None) -> bool:
         if address is not None:
             ray.init(address=address, log_to_driver=False)
         else:
-            # address="local": a new cluster even when `ray start` left one running here
-            ray.init(address="local", num_cpus=num_cpus or os.cpu_count() or 2,
-                     object_store_memory=OBJECT_STORE_BYTES, include_dashboard=False,
-                     _node_ip_address="127.0.0.1", log_to_driver=False)
+            _start_local(num_cpus or os.cpu_count() or 2)
     finally:
         if main_thread:
             signal.signal(signal.SIGINT, previous)
             if previous_term is not None:
                 signal.signal(signal.SIGTERM, previous_term)
     return True
+
+
+#: Ray waits a fixed 30 s for a new local node to register; on a loaded machine it may not.
+LOCAL_START_TRIES = 3
+
+
+def _start_local(num_cpus: int) -> None:
+    """A new local cluster (address="local": even when `ray start` left one running here) on
+    loopback, retried when its node did not register in Ray's 30 s."""
+    for attempt in range(1, LOCAL_START_TRIES + 1):
+        try:
+            ray.init(address="local", num_cpus=num_cpus, object_store_memory=OBJECT_STORE_BYTES,
+                     include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False)
+            return
+        except Exception as exc:
+            if "timed out during startup" not in str(exc) or attempt == LOCAL_START_TRIES:
+                raise
+            ray.shutdown()
+            print(f"sagmcs: the local Ray node did not start in time (try {attempt} of "
+                  f"{LOCAL_START_TRIES}); starting it again", file=sys.stderr)
 
 
 @dataclass(frozen=True)

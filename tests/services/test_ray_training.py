@@ -23,7 +23,7 @@ from sagmcs.train import checkpoint as ckpt  # noqa: E402
 from sagmcs.train.serial import evaluate_network, train_serial, with_episodes  # noqa: E402
 from services.api import evaluator_pb2 as pb  # noqa: E402
 from services.api import evaluator_pb2_grpc as pb_grpc  # noqa: E402
-from services.launcher import Endpoints, train_distributed  # noqa: E402
+from services.launcher import Endpoints, start_ray, train_distributed  # noqa: E402
 from sagmcs.replay import concat_batches  # noqa: E402
 from sagmcs.rollout import play_episodes  # noqa: E402
 from services.learner import split  # noqa: E402
@@ -95,9 +95,7 @@ def test_stop_signals_write_a_final_checkpoint(tmp_path, signum, group):
 
 @pytest.fixture(scope="module")
 def cluster():
-    os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
-    ray.init(address="local", num_cpus=2, object_store_memory=1_000_000_000, include_dashboard=False,
-             _node_ip_address="127.0.0.1", log_to_driver=False)
+    start_ray(num_cpus=2)         # the service's own start: loopback, capped store, retried
     try:
         yield
     finally:
