@@ -6,6 +6,7 @@ import os
 import platform
 import subprocess
 import time
+import warnings
 from dataclasses import replace
 from pathlib import Path
 
@@ -128,11 +129,16 @@ def bench_learner(cfg: Config, seconds: float = 3.0) -> dict[str, float]:
     import torch
     from torch.utils.flop_counter import FlopCounterMode
 
-    from sagmcs.learning.learner import make_learner
-    out: dict[str, float] = {"batch_size": cfg.learning.batch_size, "threads": torch.get_num_threads()}
+    from sagmcs.learning.learner import learner_device, make_learner, resolve_precision
+    ln = cfg.learning
+    runs_as = resolve_precision(ln.precision, learner_device(ln.device))
+    out: dict[str, float] = {"batch_size": ln.batch_size, "threads": torch.get_num_threads(),
+                             "precision": f"{ln.precision} → {runs_as}"}
     for name in ("fp32", "bf16"):
         run_cfg = replace(cfg, learning=replace(cfg.learning, precision=name))
-        learner = make_learner(run_cfg)
+        with warnings.catch_warnings():        # bf16 is measured here even where it is emulated
+            warnings.simplefilter("ignore", RuntimeWarning)
+            learner = make_learner(run_cfg)
         replay = _sample_batch_source(run_cfg, getattr(learner.model, "hidden_size", 0))
         rng = np.random.default_rng(0)
         batch = replay.sample(cfg.learning.batch_size, rng)

@@ -20,14 +20,15 @@ def _preset_overrides() -> dict[str, dict[str, dict[str, Any]]]:
             # made charging learnable), γ 0.99, learner-only potential shaping toward stations,
             # ε-actions that fly to a station below 30 % battery, 6.4 samples per inserted step (10
             # updates per episode), target copy every 50 updates, the shared satellite encoder and
-            # bf16 (3× the updates per hour); 1,600 episodes ≈ 25 minutes on one core.
+            # bf16 where the CPU has it natively (AMX, AVX512-BF16: 3× the updates per hour; fp32
+            # elsewhere); 1,600 episodes ≈ 25 minutes on one such core.
             "env": dict(num_uavs=6, num_pois=48, scale=0.5, num_disc_obstacles=8,
                         num_rect_obstacles=12, satellite_size=20, battery_capacity=40.0),
             "reward": dict(battery_potential=20.0, station_potential=200.0, shaping_discount=0.99),
             "model": dict(hidden=128, head_dim=32, shared_satellite=True, station_features=True),
             "learning": dict(batch_size=64, episodes=1600, lr=3e-4, alpha_lr=3e-4, gamma=0.99,
                              reward_scale=0.1, target_update_interval=50,
-                             precision="bf16", explore_to_station_below=0.3),
+                             precision="auto", explore_to_station_below=0.3),
             "replay": dict(capacity=20_000, min_size=500, samples_per_insert=6.4),
             "eval": dict(episodes=8, interval_updates=500),
         },

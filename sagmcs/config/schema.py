@@ -231,8 +231,9 @@ class LearningConfig:
     reward_scale: float = 1.0
     """Rewards are multiplied by this in the loss (targets keep a CPU-friendly magnitude)."""
     precision: str = "fp32"
-    """Learner arithmetic: fp32 (the reference) or bf16 (autocast for the networks: AMX on CPU,
-    tensor cores on a GPU)."""
+    """Learner arithmetic: fp32 (the reference), bf16 (autocast for the networks: AMX on CPU,
+    tensor cores on a GPU) or auto (bf16 where the learner's device has it in hardware, else fp32:
+    emulated bf16 is about 10× slower)."""
     device: str = "auto"
     """Where the learner's networks and batches live: auto (cuda when torch sees a GPU, else
     cpu), cpu or cuda. Acting and evaluation stay on CPU."""

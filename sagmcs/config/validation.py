@@ -102,8 +102,8 @@ def validate(cfg: Config) -> None:
     _positive(ln, "learning", "checkpoint_interval_s", strict=False)
     for name in ("batch_size", "target_update_interval", "episodes", "n_step"):
         _positive_int(ln, "learning", name)
-    _check(ln.precision in ("fp32", "bf16"), "learning.precision",
-           f"must be fp32 or bf16, got {ln.precision!r}")
+    _check(ln.precision in ("fp32", "bf16", "auto"), "learning.precision",
+           f"must be fp32, bf16 or auto, got {ln.precision!r}")
     _check(ln.device in ("auto", "cpu", "cuda"), "learning.device",
            f"must be auto, cpu or cuda, got {ln.device!r}")
     for name in ("target_entropy_fraction", "epsilon_start", "epsilon_end", "epsilon_soft_floor",

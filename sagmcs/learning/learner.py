@@ -10,6 +10,7 @@ sampled batches into updates.
 from __future__ import annotations
 
 import copy
+import warnings
 from typing import Any
 
 import numpy as np
@@ -95,9 +96,28 @@ def load_optimizer(optimizer: torch.optim.Optimizer, state: dict[str, Any]) -> N
         group["fused"] = flag
 
 
-def _autocast(cfg: Config, device: torch.device = torch.device("cpu")):
-    return torch.autocast(device.type, dtype=torch.bfloat16,
-                          enabled=cfg.learning.precision == "bf16")
+def native_bf16(device: torch.device) -> bool:
+    """Whether ``device`` does bf16 arithmetic in hardware: a GPU with bf16 support, or a CPU with
+    AMX tiles or AVX512-BF16. Elsewhere bf16 is emulated, about 10× slower than fp32 (measured on
+    an AVX2 CPU, docs/benchmarks.md)."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    return bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
+
+
+def resolve_precision(name: str, device: torch.device) -> str:
+    """``learning.precision`` as run on ``device``: auto is bf16 where it is native, else fp32."""
+    if name == "auto":
+        return "bf16" if native_bf16(device) else "fp32"
+    if name == "bf16" and not native_bf16(device):
+        warnings.warn(f"learning.precision=bf16 on a {device.type} without bf16 hardware is "
+                      "emulated (about 10x slower than fp32); learning.precision=auto picks "
+                      "fp32 here", RuntimeWarning, stacklevel=3)
+    return name
+
+
+def _autocast(precision: str, device: torch.device):
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16")
 
 
 class QLearner(Learner):
@@ -109,6 +129,7 @@ class QLearner(Learner):
         ln = cfg.learning
         self.soft = cfg.model.soft and cfg.model.kind == "ms_sdrgn"
         self.device = learner_device(ln.device)
+        self.precision = resolve_precision(ln.precision, self.device)
         self.model = build_model(cfg.model, cfg.env).to(self.device)
         self.target = copy.deepcopy(self.model).requires_grad_(False)
         self.optimizer = adam(self.model.parameters(), ln.lr)
@@ -122,7 +143,7 @@ class QLearner(Learner):
         inp, hidden, next_inp, next_hidden, actions, rewards, done = _tensors(batch, self.device)
         rewards = rewards * ln.reward_scale
 
-        with _autocast(self.cfg, self.device):
+        with _autocast(self.precision, self.device):
             q, _ = self.model(inp, hidden)
             with torch.no_grad():
                 next_q, _ = self.target(next_inp, next_hidden)
@@ -200,6 +221,7 @@ class MaacLearner(Learner):
         self.cfg = cfg
         ln = cfg.learning
         self.device = learner_device(ln.device)
+        self.precision = resolve_precision(ln.precision, self.device)
         self.model = build_model(cfg.model, cfg.env).to(self.device)
         self.target = copy.deepcopy(self.model).requires_grad_(False)
         self.optimizer = adam(self.model.parameters(), ln.lr)
@@ -211,19 +233,19 @@ class MaacLearner(Learner):
         inp, _, next_inp, _, actions, rewards, done = _tensors(batch, self.device)
         rewards = rewards * ln.reward_scale
 
-        with torch.no_grad(), _autocast(self.cfg, self.device):
+        with torch.no_grad(), _autocast(self.precision, self.device):
             next_logits = self.target.actor(next_inp).float()
             next_actions = torch.distributions.Categorical(logits=next_logits).sample()
             next_q = self.target.critic(next_inp, next_actions).float()
         y = losses.maac_critic_target(rewards, next_q, next_logits, next_actions,
                                       self.alpha_value, _discount(batch, ln.gamma, self.device),
                                       done)
-        with _autocast(self.cfg, self.device):
+        with _autocast(self.precision, self.device):
             q_all = self.model.critic(inp, actions).float()
             logits = self.model.actor(inp).float()
         critic_loss = losses.q_loss(q_all, actions, y)
         policy_actions = torch.distributions.Categorical(logits=logits.detach()).sample()
-        with torch.no_grad(), _autocast(self.cfg, self.device):
+        with torch.no_grad(), _autocast(self.precision, self.device):
             q_policy = self.model.critic(inp, policy_actions).float()
         actor_loss = losses.maac_actor_loss(logits, q_policy, policy_actions, self.alpha_value)
 

@@ -201,3 +201,41 @@ def test_cuda_learner_updates_and_hands_cpu_weights_to_the_actors(kind):
     fresh = make_learner(cfg)
     fresh.load_state_dict(state)
     assert torch.equal(next(fresh.model.parameters()), next(learner.model.parameters()))
+
+
+@pytest.mark.parametrize("native, expected", [(False, "fp32"), (True, "bf16")])
+def test_auto_precision_is_bf16_only_where_the_cpu_has_it(monkeypatch, native, expected):
+    from sagmcs.learning.learner import resolve_precision
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: native)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False)
+    cpu = torch.device("cpu")
+    assert resolve_precision("auto", cpu) == expected
+    assert resolve_precision("fp32", cpu) == "fp32"
+    assert make_learner(load_config("tiny", ["learning.precision=auto"])).precision == expected
+    assert load_config("small").learning.precision == "auto"
+
+
+def test_explicit_bf16_without_hardware_warns_and_is_kept(monkeypatch):
+    from sagmcs.learning.learner import resolve_precision
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False)
+    with pytest.warns(RuntimeWarning, match="emulated"):
+        assert resolve_precision("bf16", torch.device("cpu")) == "bf16"
+
+
+def test_bf16_precision_runs_the_networks_in_bf16():
+    """The learner's precision reaches autocast: the same batch gives a different (bf16-rounded)
+    loss than fp32, and a finite one."""
+    import warnings
+
+    from sagmcs.bench import _sample_batch_source
+    loss = {}
+    for name in ("fp32", "bf16"):
+        cfg = load_config("tiny", [f"learning.precision={name}"])
+        torch.manual_seed(0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            learner = make_learner(cfg)
+        replay = _sample_batch_source(cfg, getattr(learner.model, "hidden_size", 0), episodes=2)
+        loss[name] = learner.update(replay.sample(cfg.learning.batch_size, 0))["loss"]
+    assert np.isfinite(loss["bf16"]) and loss["bf16"] != loss["fp32"]
