@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed
 
 DEMO_RUN := runs/demo-$(shell date +%Y%m%d-%H%M%S)
 
-.PHONY: demo env-demo test bench install clean
+.PHONY: demo env-demo test bench mutation install clean
 
 $(STAMP): pyproject.toml constraints-cpu.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -33,6 +33,12 @@ env-demo: $(STAMP)
 TEST_SEED ?= 1
 test: $(STAMP)
 	$(BIN)/python -m pytest -p randomly --randomly-seed=$(TEST_SEED) --durations=25
+
+# Mutation testing of the learning maths, replay and reward/physics ([tool.mutmut] in
+# pyproject.toml; docs/testing.md has the score): slow (about an hour on 2 cores), not part of CI.
+mutation: $(STAMP)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check 'mutmut>=3.2,<4'
+	$(BIN)/mutmut run --max-children 2; $(BIN)/mutmut results
 
 bench: $(STAMP)
 	$(BIN)/sagmcs bench env --preset paper --num-envs 16,64,256
