@@ -163,36 +163,35 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args) -> int:
     """``sagmcs bench soak`` with parsed arguments."""
-    from sagmcs.cli.common import config_from_args, console
+    from sagmcs.cli.common import config_from_args
     from sagmcs.config import ConfigError
 
     try:
         report = bench_soak(config_from_args(args), args.minutes, args.interval)
         if args.plot:
             plot(report, args.plot)
-    except (ConfigError, ValueError) as exc:
-        print(f"sagmcs bench soak: error: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:
+    except (ConfigError, ValueError, OSError) as exc:      # OSError: an unwritable --plot
         print(f"sagmcs bench soak: error: {exc}", file=sys.stderr)
         return 2
     if args.json:
         print(json.dumps(report))
         return 0
-    from rich.table import Table
-    table = Table(title=f"soak, preset {report['preset']}, {report['minutes']:g} min, replay "
-                        f"budget {report['replay_budget_mib']:.0f} MiB (commit {report['commit']})")
-    for col in ("component", "first MiB", "last MiB", "peak MiB", "MiB/h", "MiB/h 2nd half",
-                "MiB/h replay full"):
-        table.add_column(col, justify="right")
+    print_table(report)
+    return 0
+
+
+def print_table(report: dict) -> None:
+    """The report as the command's table on stdout."""
+    from sagmcs.cli.common import print_rows
 
     def rate(x):
         return "–" if x is None else f"{x:+.1f}"
 
-    for r in report["summary"]:
-        table.add_row(r["name"], f"{r['first_mib']:.0f}", f"{r['last_mib']:.0f}",
-                      f"{r['peak_mib']:.0f}", rate(r["growth_mib_per_h"]),
-                      rate(r["second_half_growth_mib_per_h"]),
-                      rate(r["after_fill_growth_mib_per_h"]))
-    console().print(table)
-    return 0
+    print_rows(f"soak, preset {report['preset']}, {report['minutes']:g} min, replay budget "
+               f"{report['replay_budget_mib']:.0f} MiB (commit {report['commit']})",
+               ("component", "first MiB", "last MiB", "peak MiB", "MiB/h", "MiB/h 2nd half",
+                "MiB/h replay full"),
+               ((r["name"], f"{r['first_mib']:.0f}", f"{r['last_mib']:.0f}",
+                 f"{r['peak_mib']:.0f}", rate(r["growth_mib_per_h"]),
+                 rate(r["second_half_growth_mib_per_h"]), rate(r["after_fill_growth_mib_per_h"]))
+                for r in report["summary"]))

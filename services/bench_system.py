@@ -109,7 +109,7 @@ def main(argv: list[str]) -> int:
 
 def run(args) -> int:
     """``sagmcs bench system`` with parsed arguments."""
-    from sagmcs.cli.common import config_from_args, console
+    from sagmcs.cli.common import config_from_args
     from sagmcs.config import ConfigError
 
     try:
@@ -120,16 +120,23 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(report))
         return 0
-    from rich.table import Table
-    table = Table(title=f"system benchmark, preset {report['preset']}, samples per insert "
-                        f"{report['samples_per_insert']:.2f} (commit {report['commit']})")
-    for col in ("mode", "env steps/s", "updates/s", "× serial env steps/s",
-                "learner ms/update (busy)", "seconds"):
-        table.add_column(col, justify="right")
-    for r in report["runs"]:
-        learner = (f"{r['learner_ms_per_update']:.0f} ({r['learner_busy']:.0%})"
-                   if r.get("learner_ms_per_update") is not None else "–")
-        table.add_row(r["mode"], f"{r['env_steps_per_s']:,.0f}", f"{r['updates_per_s']:.1f}",
-                      f"{r['speedup_vs_serial']:.2f}", learner, f"{r['seconds']:.0f}")
-    console().print(table)
+    print_table(report)
     return 0
+
+
+def print_table(report: dict) -> None:
+    """The report as the command's table on stdout."""
+    from sagmcs.cli.common import print_rows
+
+    def learner(r):
+        if r.get("learner_ms_per_update") is None:
+            return "–"
+        return f"{r['learner_ms_per_update']:.0f} ({r['learner_busy']:.0%})"
+
+    print_rows(f"system benchmark, preset {report['preset']}, samples per insert "
+               f"{report['samples_per_insert']:.2f} (commit {report['commit']})",
+               ("mode", "env steps/s", "updates/s", "× serial env steps/s",
+                "learner ms/update (busy)", "seconds"),
+               ((r["mode"], f"{r['env_steps_per_s']:,.0f}", f"{r['updates_per_s']:.1f}",
+                 f"{r['speedup_vs_serial']:.2f}", learner(r), f"{r['seconds']:.0f}")
+                for r in report["runs"]))

@@ -92,6 +92,17 @@ def console(stderr: bool = False):
     return Console(stderr=stderr, width=None if stream.isatty() else 120)
 
 
+def print_rows(title: str, columns: tuple[str, ...], rows) -> None:
+    """A titled table of already formatted rows (every column right-aligned) on stdout."""
+    from rich.table import Table
+    table = Table(title=title)
+    for col in columns:
+        table.add_column(col, justify="right")
+    for row in rows:
+        table.add_row(*row)
+    console().print(table)
+
+
 #: Diagnostics shown next to the metrics when every row has them: (key, column title).
 TABLE_DIAGNOSTICS = (("drained_share", "drained"), ("station_visits", "visits/UAV"))
 

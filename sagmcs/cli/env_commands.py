@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from sagmcs.cli.common import config_from_args, console, metrics_table
+from sagmcs.cli.common import config_from_args, console, metrics_table, print_rows
 from sagmcs.config import config_hash, load_config
 
 
@@ -65,15 +65,11 @@ def cmd_bench_env(args) -> int:
     if args.json:
         print(json.dumps(report))
         return 0
-    from rich.table import Table
-    table = Table(title=f"env benchmark, preset {cfg.preset}, one core ({report['cpu']}, "
-                        f"commit {report['commit']})")
-    for col in ("num envs", "env steps/s", "agent steps/s", "seconds"):
-        table.add_column(col, justify="right")
-    for r in runs:
-        table.add_row(str(r["num_envs"]), f"{r['env_steps_per_s']:,.0f}",
-                      f"{r['agent_steps_per_s']:,.0f}", f"{r['seconds']:.2f}")
-    console().print(table)
+    print_rows(f"env benchmark, preset {cfg.preset}, one core ({report['cpu']}, "
+               f"commit {report['commit']})",
+               ("num envs", "env steps/s", "agent steps/s", "seconds"),
+               ((str(r["num_envs"]), f"{r['env_steps_per_s']:,.0f}",
+                 f"{r['agent_steps_per_s']:,.0f}", f"{r['seconds']:.2f}") for r in runs))
     return 0
 
 

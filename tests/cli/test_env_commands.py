@@ -85,3 +85,10 @@ def test_console_script_installed():
     exe = shutil.which("sagmcs") or str(__import__("pathlib").Path(sys.executable).with_name("sagmcs"))
     proc = subprocess.run([exe, "--help"], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0 and "env" in proc.stdout and "bench" in proc.stdout
+
+
+def test_bench_env_table_has_a_row_per_env_count():
+    out = run("bench", "env", "--preset", "tiny", "--num-envs", "2,4", "--episodes", "1").stdout
+    assert "env benchmark, preset tiny" in out and "agent steps/s" in out
+    rows = [line for line in out.splitlines() if line.startswith("│")]
+    assert [row.split("│")[1].strip() for row in rows] == ["2", "4"]

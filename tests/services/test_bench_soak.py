@@ -61,3 +61,17 @@ def test_bench_soak_bad_minutes_exit_2():
     proc = subprocess.run([sys.executable, "-m", "services.cli", "bench", "soak", "--minutes",
                            "nan"], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "--minutes" in proc.stderr
+
+
+def test_table_has_a_row_per_component_and_dashes_for_missing_rates(capsys):
+    from services.bench_soak import print_table
+    summary = [{"name": "learner", "first_mib": 500.2, "last_mib": 530.0, "peak_mib": 540.0,
+                "growth_mib_per_h": 12.34, "second_half_growth_mib_per_h": -1.0,
+                "after_fill_growth_mib_per_h": None}]
+    print_table({"preset": "small", "minutes": 30, "replay_budget_mib": 256.0,
+                 "commit": "abc1234", "summary": summary})
+    out = capsys.readouterr().out
+    assert "30 min" in out and "256 MiB" in out
+    cells = [[c.strip() for c in line.split("│")[1:-1]] for line in out.splitlines()
+             if line.startswith("│")]
+    assert cells == [["learner", "500", "530", "540", "+12.3", "-1.0", "–"]]

@@ -35,3 +35,19 @@ def test_bench_system_bad_seconds_exit_2():
     proc = subprocess.run([sys.executable, "-m", "services.cli", "bench", "system", "--seconds",
                            "0"], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "--seconds" in proc.stderr
+
+
+def test_table_has_a_row_per_mode_with_speedup_and_learner_timing(capsys):
+    from services.bench_system import print_table
+    runs = [{"mode": "serial", "env_steps_per_s": 140.0, "updates_per_s": 14.0,
+             "speedup_vs_serial": 1.0, "seconds": 60.0},
+            {"mode": "ray, 2 actors", "env_steps_per_s": 120.0, "updates_per_s": 10.8,
+             "speedup_vs_serial": 0.857, "seconds": 100.0, "learner_ms_per_update": 87.4,
+             "learner_busy": 0.95}]
+    print_table({"preset": "small", "samples_per_insert": 6.4, "commit": "abc1234", "runs": runs})
+    out = capsys.readouterr().out
+    assert "samples per insert 6.40" in out and "abc1234" in out
+    cells = [[c.strip() for c in line.split("│")[1:-1]] for line in out.splitlines()
+             if line.startswith("│")]
+    assert cells == [["serial", "140", "14.0", "1.00", "–", "60"],
+                     ["ray, 2 actors", "120", "10.8", "0.86", "87 (95%)", "100"]]
