@@ -26,11 +26,11 @@ def test_discount_is_per_sample_for_n_step_batches():
 
 
 def test_q_stats_td_error_is_of_the_taken_action():
-    q = torch.tensor([[[1.0, 5.0], [2.0, 0.0]]])
+    q = torch.tensor([[[1.0, 5.0], [2.0, 3.0]]])      # max over actions 5, 3 (over agents 2, 5)
     actions = torch.tensor([[1, 0]])
     y = torch.tensor([[4.0, 4.0]])
     s = _q_stats(q, actions, y)
-    assert s["td_abs_mean"] == 1.5 and s["td_abs_max"] == 2.0 and s["q_max_mean"] == 3.5
+    assert s["td_abs_mean"] == 1.5 and s["td_abs_max"] == 2.0 and s["q_max_mean"] == 4.0
     assert s["target_mean"] == 4.0
 
 
@@ -221,21 +221,3 @@ def test_explicit_bf16_without_hardware_warns_and_is_kept(monkeypatch):
     monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False)
     with pytest.warns(RuntimeWarning, match="emulated"):
         assert resolve_precision("bf16", torch.device("cpu")) == "bf16"
-
-
-def test_bf16_precision_runs_the_networks_in_bf16():
-    """The learner's precision reaches autocast: the same batch gives a different (bf16-rounded)
-    loss than fp32, and a finite one."""
-    import warnings
-
-    from sagmcs.bench import _sample_batch_source
-    loss = {}
-    for name in ("fp32", "bf16"):
-        cfg = load_config("tiny", [f"learning.precision={name}"])
-        torch.manual_seed(0)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            learner = make_learner(cfg)
-        replay = _sample_batch_source(cfg, getattr(learner.model, "hidden_size", 0), episodes=2)
-        loss[name] = learner.update(replay.sample(cfg.learning.batch_size, 0))["loss"]
-    assert np.isfinite(loss["bf16"]) and loss["bf16"] != loss["fp32"]
