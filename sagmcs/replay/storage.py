@@ -90,8 +90,7 @@ class CompactReplay:
         self.hidden_size = H = int(hidden_size)
         self.hidden_dtype = hidden_dtype_of(hidden_dtype)
         self._rng = np.random.default_rng(seed)
-        U, N = c.num_uavs, self.capacity
-        self._adj_bytes = (U * U + 7) // 8
+        N = self.capacity
 
         # Step ring: row r = one transition (state t, action t, reward t).
         self._fields = episode_fields(c, H, self.hidden_dtype)

@@ -382,7 +382,7 @@ def test_collector_bad_input():
 
 # --------------------------------------------------------------------------- n-step
 
-@pytest.mark.parametrize("n_step", [3, 50])
+@pytest.mark.parametrize("n_step", [2, 3, 50])
 def test_n_step_rewards_next_states_and_discounts(n_step):
     """Every live row as an n-step transition: the discounted reward sum, the state (and hidden
     state) k = min(n, steps left) later, γ^k; the ring wraps inside the stored episodes."""

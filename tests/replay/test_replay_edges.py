@@ -1,0 +1,71 @@
+"""The compact replay at its edges: capacities of exactly one episode and one step, hidden states
+stored in another dtype than collected, the dtypes a sampled batch has, n-step sums without a
+γ, and joining batches sampled from several shards. Each kills mutants that survived
+`make mutation` (docs/testing.md)."""
+
+import numpy as np
+import pytest
+
+from sagmcs.config import load_config
+from sagmcs.replay import CompactReplay, concat_batches
+from tests.replay.test_replay import run_episodes
+
+
+def test_an_episode_exactly_as_long_as_the_capacity_fits():
+    cfg, episodes, _ = run_episodes("tiny", 1, 0, seed=3)
+    replay = CompactReplay(cfg.env, cfg.env.episode_length, 0)
+    replay.add(episodes[0])
+    assert len(replay) == cfg.env.episode_length and replay.num_episodes == 1
+
+
+def test_a_one_step_capacity_is_valid_and_zero_is_not():
+    cfg = load_config("tiny")
+    assert CompactReplay(cfg.env, 1, 0).capacity == 1
+    with pytest.raises(ValueError, match="capacity"):
+        CompactReplay(cfg.env, 0, 0)
+
+
+def test_hidden_states_are_stored_in_the_replays_dtype():
+    """Episodes collected with float32 hidden states, stored as float16: a sample holds the
+    float16-rounded values (as float32), for hidden and next hidden alike."""
+    cfg, episodes, rec = run_episodes("tiny", 1, 4, seed=6, hidden_dtype="float32")
+    assert episodes[0].hidden.dtype == np.float32
+    replay = CompactReplay(cfg.env, 100, 4, hidden_dtype="float16")
+    replay.add(episodes[0])
+    batch = replay._gather(np.arange(len(replay)))
+    for i, t in enumerate(batch["t"]):
+        assert np.array_equal(batch["hidden"][i], rec["hidden"][t][0].astype(np.float16))
+        assert np.array_equal(batch["next_hidden"][i],
+                              rec["hidden"][t + 1][0].astype(np.float16))
+
+
+def test_sampled_batch_dtypes():
+    cfg, episodes, _ = run_episodes("tiny", 1, 4, seed=7)
+    replay = CompactReplay(cfg.env, 100, 4)
+    replay.add(episodes[0])
+    batch = replay.sample(16, 0, n_step=3, gamma=0.9)
+    assert batch["rewards"].dtype == np.float32 and batch["discount"].dtype == np.float32
+    assert batch["hidden"].dtype == np.float32 and batch["next_hidden"].dtype == np.float32
+    assert batch["done"].dtype == bool and batch["actions"].dtype.kind in "iu"
+
+
+def test_n_step_without_a_gamma_sums_undiscounted_rewards():
+    cfg, episodes, rec = run_episodes("tiny", 1, 0, seed=8)
+    replay = CompactReplay(cfg.env, 100, 0)
+    replay.add(episodes[0])
+    batch = replay.sample(16, 1, n_step=3)
+    T = cfg.env.episode_length
+    for i, t in enumerate(batch["t"]):
+        k = min(3, T - t)
+        want = sum(rec["rewards"][t + j][0] for j in range(k))
+        assert np.allclose(batch["rewards"][i], want, rtol=1e-5, atol=1e-5)
+        assert batch["discount"][i] == 1.0
+
+
+def test_concat_batches_joins_in_order_and_keeps_none_and_nesting():
+    one = {"a": np.arange(3), "obs": {"x": np.zeros((3, 2))}, "hidden": None}
+    two = {"a": np.arange(3, 5), "obs": {"x": np.ones((2, 2))}, "hidden": None}
+    assert concat_batches([one]) is one
+    both = concat_batches([one, two])
+    assert both["a"].tolist() == [0, 1, 2, 3, 4] and both["hidden"] is None
+    assert both["obs"]["x"].shape == (5, 2) and both["obs"]["x"][3:].sum() == 4
