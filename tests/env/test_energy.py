@@ -37,6 +37,16 @@ def test_rotor_power_formula_above_hover_speed():
     np.testing.assert_allclose(physics.rotor_power(cfg, v), _p_t(v), rtol=1e-12)
 
 
+def test_rotor_power_follows_every_airframe_constant():
+    """C_D, A, ρ, W and b enter as in eq. 5 (the defaults C_D = 1 would hide C_D·x versus x/C_D)."""
+    from dataclasses import replace
+    cfg = replace(_energy_cfg(), drag_coefficient=0.6, front_area=0.3, air_density=1.1,
+                  weight=9.0, width=0.4)
+    v = np.array([2.0, 5.0, 9.0])
+    want = 0.5 * 0.6 * 0.3 * 1.1 * v ** 3 + 9.0 ** 2 / (1.1 * 0.4 ** 2 * v)
+    np.testing.assert_allclose(physics.rotor_power(cfg, v), want, rtol=1e-12)
+
+
 def test_eta_e_is_half_over_power_at_hover_speed():
     """DESIGN: η_e = 0.5 / P_T(v_h), so e(v) = 0.5 + 0.5·P_T(v)/P_T(v_h) and e(v_h) = 1 exactly."""
     cfg = _energy_cfg()

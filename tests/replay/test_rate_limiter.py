@@ -40,3 +40,20 @@ def test_state_round_trips():
     assert (other.inserted, other.sampled, other.credit()) == (123, 45, lim.credit())
     with pytest.raises(ValueError, match="samples_per_insert"):
         RateLimiter(1, float("nan"), 1.0)
+
+
+def test_limits_at_their_boundaries():
+    """A fresh limiter has inserted nothing; a ratio below 1 is valid; inserts are free until
+    min_size is reached exactly (then the credit rule applies); samples are due from a replay of
+    exactly max(min_size, n) steps, counted in whole samples, a credit of exactly n included."""
+    lim = RateLimiter(min_size=20, samples_per_insert=0.5, error_buffer=4.0)
+    assert lim.inserted == 0 and lim.sampled == 0 and lim.credit() == -6.0
+    lim.inserted, lim.sampled = 20, -5       # credit 9 > 2·4 at exactly min_size: must wait
+    assert not lim.can_insert()
+    lim.inserted, lim.sampled = 19, -5
+    assert lim.can_insert()                  # still filling
+    lim.inserted, lim.sampled = 28, 0        # credit (28 − 20)·0.5 + 4 = 8
+    assert lim.samples_due(size=28, n=8) == 1 and lim.samples_due(size=28, n=3) == 2
+    assert lim.samples_due(size=20, n=4) == 2 and lim.samples_due(size=19, n=4) == 0
+    lim.sampled = 0.1                        # credit 7.9: not a whole sample of 8
+    assert lim.samples_due(size=28, n=8) == 0

@@ -69,3 +69,14 @@ def test_concat_batches_joins_in_order_and_keeps_none_and_nesting():
     both = concat_batches([one, two])
     assert both["a"].tolist() == [0, 1, 2, 3, 4] and both["hidden"] is None
     assert both["obs"]["x"].shape == (5, 2) and both["obs"]["x"][3:].sum() == 4
+
+
+def test_samplers_reach_both_ends_of_their_window():
+    from sagmcs.replay.samplers import Recent, uniform
+    rng = np.random.default_rng(0)
+    assert set(uniform(3, 300, rng).tolist()) == {0, 1, 2}
+    assert set(Recent(2)(10, 300, rng).tolist()) == {8, 9}
+    assert set(Recent(1)(10, 50, rng).tolist()) == {9}          # a window of one is valid
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="window"):
+            Recent(bad)
