@@ -78,7 +78,8 @@ def hidden_dtype_of(name) -> np.dtype:
 
 def to_hidden(values: np.ndarray, dtype: np.dtype, what: str) -> np.ndarray:
     """Cast hidden states to the storage dtype, refusing non-finite or out-of-range values."""
-    out = np.asarray(values).astype(dtype)
+    with np.errstate(over="ignore"):            # an overflow is refused below, not warned
+        out = np.asarray(values).astype(dtype)
     if not np.isfinite(out).all():
         if not np.isfinite(values).all():
             raise ValueError(f"{what}: hidden states hold NaN or inf")

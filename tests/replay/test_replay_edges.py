@@ -80,3 +80,61 @@ def test_samplers_reach_both_ends_of_their_window():
     for bad in (0, 1.5, True):
         with pytest.raises(ValueError, match="window"):
             Recent(bad)
+
+
+def test_obs_shapes_are_the_envs_observation_shapes():
+    from sagmcs.env.batched import SagMcsEnv
+    from sagmcs.replay import obs_shapes
+    cfg = load_config("tiny")
+    obs, _ = SagMcsEnv(cfg.env, cfg.reward, num_envs=2, seed=0).reset(seed=1)
+    assert obs_shapes(cfg.env) == {k: v.shape[1:] for k, v in obs.items()}
+
+
+def test_stored_bytes_are_the_live_rows_and_slots():
+    cfg, episodes, _ = run_episodes("tiny", 2, 4, seed=9)
+    replay = CompactReplay(cfg.env, 100, 4)
+    replay.add(episodes[0])
+    row = sum(a.nbytes // a.shape[0] for a in replay._rows.values())
+    slot = sum(a.nbytes // a.shape[0] for a in replay._slots.values())
+    T = cfg.env.episode_length
+    assert replay.stored_nbytes() == T * row + slot
+    replay.add(episodes[1])
+    assert replay.stored_nbytes() == 2 * T * row + 2 * slot
+    assert replay.bytes_per_step() == pytest.approx((T * row + slot) / T)
+    with pytest.raises(ValueError, match="bytes_per_step: the replay is empty"):
+        CompactReplay(cfg.env, 100, 4).bytes_per_step()
+
+
+def test_hidden_states_beyond_the_storage_range_are_refused_on_add():
+    """Collected in float32, stored in float16: values float16 cannot hold are refused with the
+    storage's own message, not silently stored as inf."""
+    cfg, episodes, _ = run_episodes("tiny", 1, 4, seed=6, hidden_dtype="float32",
+                                    hidden_scale=1e6)
+    replay = CompactReplay(cfg.env, 100, 4, hidden_dtype="float16")
+    with pytest.raises(ValueError, match="add: hidden states exceed the float16 range"):
+        replay.add(episodes[0])
+    assert len(replay) == 0
+
+
+def test_bad_episodes_name_what_is_wrong():
+    import dataclasses
+    cfg, episodes, _ = run_episodes("tiny", 1, 4, seed=6)
+    ep = episodes[0]
+    T, U = cfg.env.episode_length, cfg.env.num_uavs
+    replay = CompactReplay(cfg.env, 100, 4)
+    cases = [(dataclasses.replace(ep, actions=ep.actions.tolist()), "actions"),
+             (dataclasses.replace(ep, hidden=ep.hidden[:-1]),
+              rf"episode.hidden: expected shape \({T + 1}, {U}, 4\), got \({T}, {U}, 4\)"),
+             (dataclasses.replace(ep, hidden=None),
+              rf"episode.hidden: expected shape \({T + 1}, {U}, 4\), got None"),
+             (dataclasses.replace(ep, weights_version=1.5), "weights_version"),
+             ("not an episode", "add: expected an Episode, got str")]
+    for bad, needle in cases:
+        with pytest.raises(ValueError, match=needle):
+            replay.add(bad)
+    assert len(replay) == 0
+    with pytest.raises(ValueError, match="sample: the replay is empty"):
+        replay.sample(4, 0)
+    replay.add(ep)
+    with pytest.raises(ValueError, match=r"\[-1, 2\]"):
+        replay.sample(2, 0, sampler=lambda live, n, rng: np.array([-1, 2]))
