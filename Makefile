@@ -35,7 +35,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -p randomly --randomly-seed=$(TEST_SEED) --durations=25
 
 # Mutation testing of the learning maths, replay and reward/physics ([tool.mutmut] in
-# pyproject.toml; docs/testing.md has the score): slow (about an hour on 2 cores), not part of CI.
+# pyproject.toml; docs/testing.md has the score): slow (about 20 minutes on 2 cores), not part of CI.
 mutation: $(STAMP)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check 'mutmut>=3.2,<4'
 	$(BIN)/mutmut run --max-children 2; $(BIN)/mutmut results
