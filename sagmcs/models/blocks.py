@@ -14,6 +14,7 @@ import torch
 from torch import Tensor, nn
 
 from sagmcs.config import EnvConfig
+from sagmcs.models.fused import conv_relu
 
 #: (out_channels, stride) of the k3 convs; padding 1 keeps every window S ≥ 1 valid.
 LOCAL_CONVS = ((16, 1), (32, 2))
@@ -60,9 +61,24 @@ class GridEncoder(nn.Module):
         self.out_dim = widths[-1]
 
     def forward(self, grid: Tensor) -> Tensor:
-        if len(self.convs):
-            grid = self.convs(grid.contiguous(memory_format=torch.channels_last))
-        return self.fcs(grid.flatten(1))
+        if not len(self.convs):
+            return self.fcs(grid.flatten(1))
+        feature = grid.contiguous(memory_format=torch.channels_last)
+        for conv in self.convs[::2]:                          # (Conv2d, ReLU) pairs
+            feature = conv_relu(conv, feature)
+        return self.fcs[1:](self._first_fc_nhwc(feature))
+
+    def _first_fc_nhwc(self, feature: Tensor) -> Tensor:
+        """The first Linear on the channels_last conv output flattened as (H, W, C), a view, with
+        the weight's columns permuted to match: the same values as flattening (C, H, W), without
+        copying the activations to NCHW and back in the backward pass (≈ 20 % of the local CNN's
+        time in bf16); the parameter keeps its (C, H, W) column order, so checkpoints agree."""
+        first, (C, H, W) = self.fcs[0], feature.shape[1:]
+        weight = first.weight
+        if torch.is_autocast_enabled(weight.device.type):     # permute the half-size copy
+            weight = weight.to(torch.get_autocast_dtype(weight.device.type))
+        weight = weight.view(-1, C, H, W).permute(0, 2, 3, 1).reshape(first.out_features, -1)
+        return nn.functional.linear(feature.permute(0, 2, 3, 1).flatten(1), weight, first.bias)
 
 
 def agent_views(satellite: Tensor, satellite_cell: Tensor) -> Tensor:

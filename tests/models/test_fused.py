@@ -1,0 +1,85 @@
+"""The fused Conv2d+ReLU and the channels_last flatten of the grid encoders compute exactly what
+the plain layers compute: values, gradients and whole learner updates."""
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from sagmcs.config import load_config
+from sagmcs.learning.learner import make_learner
+from sagmcs.models import fused
+from sagmcs.models.blocks import GridEncoder
+from sagmcs.models.fused import conv_relu, fusable
+from tests.learning.test_learner import _replay
+
+pytestmark = pytest.mark.skipif(fused._FUSED_OP is None, reason="this torch has no oneDNN conv")
+
+
+def _grads(conv, x, run):
+    conv.zero_grad()
+    x = x.clone().requires_grad_(True)
+    y = run(conv, x)
+    (y.float() * torch.linspace(-1, 1, y.numel()).view_as(y)).sum().backward()
+    return y.detach(), x.grad, conv.weight.grad.clone(), conv.bias.grad.clone()
+
+
+@pytest.mark.parametrize("stride", [1, 2])
+@pytest.mark.parametrize("bf16", [False, True])
+def test_conv_relu_matches_conv_then_relu_in_values_and_gradients(stride, bf16):
+    torch.manual_seed(0)
+    conv = nn.Conv2d(3, 8, 3, stride, padding=1)
+    x = torch.randn(5, 3, 9, 9).contiguous(memory_format=torch.channels_last)
+    assert fusable(conv, x)
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        fused_out = _grads(conv, x, conv_relu)
+        plain_out = _grads(conv, x, lambda c, v: torch.relu(c(v)))
+    assert fused_out[0].dtype == (torch.bfloat16 if bf16 else torch.float32)
+    for got, want in zip(fused_out, plain_out):
+        torch.testing.assert_close(got, want, rtol=0, atol=1e-6 if not bf16 else 1e-2)
+    assert (fused_out[0] == 0).any() and (fused_out[0] > 0).any()       # the mask was exercised
+
+
+def test_conv_relu_leaves_the_input_gradient_alone_when_none_is_asked():
+    conv = nn.Conv2d(2, 4, 3, padding=1)
+    y = conv_relu(conv, torch.randn(3, 2, 6, 6))
+    y.sum().backward()
+    assert conv.weight.grad is not None and conv.bias.grad is not None
+
+
+def test_convs_the_kernel_cannot_take_fall_back_to_conv_then_relu():
+    x = torch.randn(2, 4, 6, 6)
+    for conv in (nn.Conv2d(4, 4, 3, padding=1, bias=False), nn.Conv2d(4, 4, 3, padding=1, groups=2),
+                 nn.Conv2d(4, 4, 3, padding=2, dilation=2), nn.Conv2d(4, 4, 3, padding="same")):
+        assert not fusable(conv, x)
+        torch.testing.assert_close(conv_relu(conv, x), torch.relu(conv(x)), rtol=0, atol=0)
+
+
+def test_grid_encoder_flattens_channels_last_like_the_reference_nchw_flatten():
+    torch.manual_seed(0)
+    encoder = GridEncoder((3, 11, 11), ((16, 1), (32, 2)), (24, 12))
+    x = torch.randn(7, 3, 11, 11)
+    reference = encoder.fcs(encoder.convs(x).flatten(1))          # the paper's (C, H, W) order
+    torch.testing.assert_close(encoder(x), reference, rtol=1e-5, atol=1e-6)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        torch.testing.assert_close(encoder(x).float(), encoder.fcs(encoder.convs(x).flatten(1)).float(),
+                                   rtol=2e-2, atol=2e-2)
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_learner_updates_are_the_same_with_and_without_the_fused_kernel(precision, monkeypatch):
+    cfg = load_config("tiny", ["learning.batch_size=8", f"learning.precision={precision}"])
+
+    def three_updates():
+        torch.manual_seed(0)
+        learner = make_learner(cfg)
+        replay = _replay(cfg, learner.model.hidden_size)
+        rng = np.random.default_rng(0)
+        losses = [learner.update(replay.sample(8, rng))["loss"] for _ in range(3)]
+        return torch.cat([p.detach().flatten() for p in learner.model.parameters()]), losses
+
+    with_kernel = three_updates()
+    monkeypatch.setattr(fused, "_FUSED_OP", None)
+    without = three_updates()
+    torch.testing.assert_close(with_kernel[0], without[0], rtol=0, atol=1e-6)
+    assert with_kernel[1] == pytest.approx(without[1], rel=1e-6)
