@@ -38,6 +38,15 @@ class _ConvReLU(torch.autograd.Function):
         return gx, gw, gb, None, None
 
 
+if _FUSED_OP is not None:
+    from torch.utils.flop_counter import conv_flop_count, register_flop_formula
+
+    @register_flop_formula(_FUSED_OP)
+    def _fused_flops(x_shape, w_shape, *args, out_shape=None, **kwargs) -> int:
+        """What FlopCounterMode counts for the fused op: its conv's FLOPs (bench learner)."""
+        return conv_flop_count(x_shape, w_shape, out_shape, transposed=False)
+
+
 def fusable(conv: nn.Conv2d, x: Tensor) -> bool:
     """Whether ``conv_relu`` takes the fused kernel for this conv and input."""
     return (_FUSED_OP is not None and x.device.type == "cpu" and x.dim() == 4

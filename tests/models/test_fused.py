@@ -83,3 +83,18 @@ def test_learner_updates_are_the_same_with_and_without_the_fused_kernel(precisio
     without = three_updates()
     torch.testing.assert_close(with_kernel[0], without[0], rtol=0, atol=1e-6)
     assert with_kernel[1] == pytest.approx(without[1], rel=1e-6)
+
+
+def test_flop_counter_counts_the_fused_conv_like_the_plain_one(monkeypatch):
+    from torch.utils.flop_counter import FlopCounterMode
+    encoder = GridEncoder((3, 9, 9), ((8, 1), (16, 2)), (10,))
+    x = torch.randn(4, 3, 9, 9)
+
+    def flops():
+        with FlopCounterMode(display=False) as counter:
+            encoder(x).sum().backward()
+        return counter.get_total_flops()
+
+    with_kernel = flops()
+    monkeypatch.setattr(fused, "_FUSED_OP", None)
+    assert with_kernel == flops() > 0
