@@ -69,15 +69,19 @@ class GridEncoder(nn.Module):
         return self.fcs[1:](self._first_fc_nhwc(feature))
 
     def _first_fc_nhwc(self, feature: Tensor) -> Tensor:
-        """The first Linear on the channels_last conv output flattened as (H, W, C), a view, with
-        the weight's columns permuted to match: the same values as flattening (C, H, W), without
-        copying the activations to NCHW and back in the backward pass (≈ 20 % of the local CNN's
-        time in bf16); the parameter keeps its (C, H, W) column order, so checkpoints agree."""
-        first, (C, H, W) = self.fcs[0], feature.shape[1:]
+        """The first Linear on the channels_last conv output (N, C, H, W). The layer's weight has
+        its columns in (C, H, W) order (the checkpoints' layout); one of the two operands has to
+        be permuted to match the other, and the smaller one is: for a large batch (the learner)
+        the weight's columns go to (H, W, C) and the activations flatten as a view, which also
+        spares the backward pass a copy back to channels_last (≈ 20 % of the local CNN's time in
+        bf16); for a small one (acting) the activations are copied to (C, H, W)."""
+        first, (N, C, H, W) = self.fcs[0], feature.shape
+        if N <= first.out_features:
+            return first(feature.flatten(1))
         weight = first.weight
         if torch.is_autocast_enabled(weight.device.type):     # permute the half-size copy
             weight = weight.to(torch.get_autocast_dtype(weight.device.type))
-        weight = weight.view(-1, C, H, W).permute(0, 2, 3, 1).reshape(first.out_features, -1)
+        weight = weight.view(-1, C, H, W).permute(0, 2, 3, 1).flatten(1)
         return nn.functional.linear(feature.permute(0, 2, 3, 1).flatten(1), weight, first.bias)
 
 

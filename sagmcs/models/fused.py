@@ -47,9 +47,16 @@ if _FUSED_OP is not None:
         return conv_flop_count(x_shape, w_shape, out_shape, transposed=False)
 
 
+#: Input positions (N·H·W) from which the fused kernel is faster; below it, its fixed cost per
+#: call outweighs the saved ReLU pass (one thread on the Xeon: 0.97 against 0.88 ms for the local
+#: encoder at N = 24 agents, 6.2 against 8.4 ms at the learner's N = 384).
+MIN_POSITIONS = 16_384
+
+
 def fusable(conv: nn.Conv2d, x: Tensor) -> bool:
     """Whether ``conv_relu`` takes the fused kernel for this conv and input."""
     return (_FUSED_OP is not None and x.device.type == "cpu" and x.dim() == 4
+            and x.shape[0] * x.shape[2] * x.shape[3] >= MIN_POSITIONS
             and conv.bias is not None and conv.groups == 1 and tuple(conv.dilation) == (1, 1)
             and conv.padding_mode == "zeros" and not isinstance(conv.padding, str))
 

@@ -14,6 +14,7 @@ from sagmcs.models.fused import conv_relu, fusable
 from tests.learning.test_learner import _replay
 
 pytestmark = pytest.mark.skipif(fused._FUSED_OP is None, reason="this torch has no oneDNN conv")
+fused_op = fused._FUSED_OP
 
 
 def _grads(conv, x, run):
@@ -29,7 +30,7 @@ def _grads(conv, x, run):
 def test_conv_relu_matches_conv_then_relu_in_values_and_gradients(stride, bf16):
     torch.manual_seed(0)
     conv = nn.Conv2d(3, 8, 3, stride, padding=1)
-    x = torch.randn(5, 3, 9, 9).contiguous(memory_format=torch.channels_last)
+    x = torch.randn(256, 3, 9, 9).contiguous(memory_format=torch.channels_last)
     assert fusable(conv, x)
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
         fused_out = _grads(conv, x, conv_relu)
@@ -42,13 +43,15 @@ def test_conv_relu_matches_conv_then_relu_in_values_and_gradients(stride, bf16):
 
 def test_conv_relu_leaves_the_input_gradient_alone_when_none_is_asked():
     conv = nn.Conv2d(2, 4, 3, padding=1)
-    y = conv_relu(conv, torch.randn(3, 2, 6, 6))
+    y = conv_relu(conv, torch.randn(512, 2, 6, 6))
     y.sum().backward()
     assert conv.weight.grad is not None and conv.bias.grad is not None
 
 
 def test_convs_the_kernel_cannot_take_fall_back_to_conv_then_relu():
-    x = torch.randn(2, 4, 6, 6)
+    x = torch.randn(512, 4, 6, 6)
+    assert fusable(nn.Conv2d(4, 4, 3, padding=1), x)
+    assert not fusable(nn.Conv2d(4, 4, 3, padding=1), x[:2])         # too small to pay off
     for conv in (nn.Conv2d(4, 4, 3, padding=1, bias=False), nn.Conv2d(4, 4, 3, padding=1, groups=2),
                  nn.Conv2d(4, 4, 3, padding=2, dilation=2), nn.Conv2d(4, 4, 3, padding="same")):
         assert not fusable(conv, x)
@@ -58,27 +61,33 @@ def test_convs_the_kernel_cannot_take_fall_back_to_conv_then_relu():
 def test_grid_encoder_flattens_channels_last_like_the_reference_nchw_flatten():
     torch.manual_seed(0)
     encoder = GridEncoder((3, 11, 11), ((16, 1), (32, 2)), (24, 12))
-    x = torch.randn(7, 3, 11, 11)
+    x = torch.randn(30, 3, 11, 11)            # more rows than the FC's 24 outputs: the weight is permuted
     reference = encoder.fcs(encoder.convs(x).flatten(1))          # the paper's (C, H, W) order
     torch.testing.assert_close(encoder(x), reference, rtol=1e-5, atol=1e-6)
     with torch.autocast("cpu", dtype=torch.bfloat16):
         torch.testing.assert_close(encoder(x).float(), encoder.fcs(encoder.convs(x).flatten(1)).float(),
                                    rtol=2e-2, atol=2e-2)
+    small = x[:5]                             # fewer rows: the activations are copied to (C, H, W)
+    torch.testing.assert_close(encoder(small), encoder.fcs(encoder.convs(small).flatten(1)),
+                               rtol=1e-5, atol=1e-6)
 
 
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])
 def test_learner_updates_are_the_same_with_and_without_the_fused_kernel(precision, monkeypatch):
-    cfg = load_config("tiny", ["learning.batch_size=8", f"learning.precision={precision}"])
+    cfg = load_config("tiny", ["learning.batch_size=32", f"learning.precision={precision}"])
+    calls = []
+    monkeypatch.setattr(fused, "_FUSED_OP", lambda *a: calls.append(1) or fused_op(*a))
 
     def three_updates():
         torch.manual_seed(0)
         learner = make_learner(cfg)
         replay = _replay(cfg, learner.model.hidden_size)
         rng = np.random.default_rng(0)
-        losses = [learner.update(replay.sample(8, rng))["loss"] for _ in range(3)]
+        losses = [learner.update(replay.sample(32, rng))["loss"] for _ in range(3)]
         return torch.cat([p.detach().flatten() for p in learner.model.parameters()]), losses
 
     with_kernel = three_updates()
+    assert calls                               # the kernel ran (the batch is large enough)
     monkeypatch.setattr(fused, "_FUSED_OP", None)
     without = three_updates()
     torch.testing.assert_close(with_kernel[0], without[0], rtol=0, atol=1e-6)
@@ -88,7 +97,7 @@ def test_learner_updates_are_the_same_with_and_without_the_fused_kernel(precisio
 def test_flop_counter_counts_the_fused_conv_like_the_plain_one(monkeypatch):
     from torch.utils.flop_counter import FlopCounterMode
     encoder = GridEncoder((3, 9, 9), ((8, 1), (16, 2)), (10,))
-    x = torch.randn(4, 3, 9, 9)
+    x = torch.randn(256, 3, 9, 9)
 
     def flops():
         with FlopCounterMode(display=False) as counter:
@@ -98,3 +107,4 @@ def test_flop_counter_counts_the_fused_conv_like_the_plain_one(monkeypatch):
     with_kernel = flops()
     monkeypatch.setattr(fused, "_FUSED_OP", None)
     assert with_kernel == flops() > 0
+
