@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import os
 import platform
 import subprocess
@@ -141,11 +143,13 @@ def bench_learner(cfg: Config, seconds: float = 3.0) -> dict[str, float]:
             learner = make_learner(run_cfg)
         replay = _sample_batch_source(run_cfg, getattr(learner.model, "hidden_size", 0))
         rng = np.random.default_rng(0)
-        batch = replay.sample(cfg.learning.batch_size, rng)
+        # a new batch for every update, as in training (the allocator's behaviour differs from
+        # one reused batch's: docs/benchmarks.md)
+        batches = itertools.cycle([replay.sample(cfg.learning.batch_size, rng) for _ in range(8)])
         with FlopCounterMode(display=False) as counter:
-            learner.update(batch)
+            learner.update(next(batches))
         flops = counter.get_total_flops()
-        per_update = _time(lambda: learner.update(batch), seconds)
+        per_update = _time(lambda: learner.update(next(batches)), seconds)
         out["device"] = str(learner.device)
         if learner.device.type == "cuda":
             out["gpu"] = torch.cuda.get_device_name(learner.device)

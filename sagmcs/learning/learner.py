@@ -20,6 +20,7 @@ from sagmcs.config import Config
 from sagmcs.core import Learner
 from sagmcs.env.physics import NUM_ACTIONS
 from sagmcs.learning import losses
+from sagmcs.learning.allocator import keep_freed_memory
 from sagmcs.models import build_model, obs_to_torch
 
 GRAD_CLIP = 10.0
@@ -279,4 +280,7 @@ class MaacLearner(Learner):
 
 
 def make_learner(cfg: Config) -> Learner:
+    """The learner of ``cfg.model.kind``; the process's malloc then keeps freed memory (see
+    :mod:`sagmcs.learning.allocator`)."""
+    keep_freed_memory()
     return MaacLearner(cfg) if cfg.model.kind == "maac" else QLearner(cfg)
