@@ -49,7 +49,8 @@ def compress_data(grid: Tensor, channel_dim: int) -> Tensor:
 class GridEncoder(nn.Module):
     """(N, C, H, W) → (N, widths[-1]): a conv stack (none = an MLP on the flattened grid), flatten,
     then Linear+ReLU layers. The flatten size comes from a dummy forward at init. The convs run
-    in channels_last (≈1.5–3× faster on CPU here; the values are unchanged)."""
+    in channels_last (≈1.5–3× faster on CPU here), each with its ReLU as one oneDNN kernel where
+    that pays (:mod:`sagmcs.models.fused`); the values are those of the plain layers."""
 
     def __init__(self, in_shape: tuple[int, int, int], convs: Sequence[tuple[int, int]],
                  widths: Sequence[int]):
