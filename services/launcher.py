@@ -254,6 +254,19 @@ def main(argv: list[str] | None = None) -> int:
     return cli_main(["train", *(sys.argv[1:] if argv is None else argv)])
 
 
+#: At and below this many CPUs the serial trainer outran the service in every `bench system`
+#: run (0.59–0.85× on 2 cores, docs/benchmarks.md): the learner is the bottleneck and shares them.
+FEW_CORES = 2
+
+
+def few_cores_note(address: str | None, cpus: int | None) -> str | None:
+    """A one-line hint for a local cluster on a machine where ``--serial`` trains faster."""
+    if address is not None or cpus is None or cpus > FEW_CORES:
+        return None
+    return (f"sagmcs train: note: on {cpus} CPU{'s' if cpus > 1 else ''} the serial trainer "
+            "(--serial) runs more env steps/s than the distributed service (docs/benchmarks.md)")
+
+
 def run_from_args(args) -> int:
     """``sagmcs train`` (without --serial) with parsed arguments: the progress bar, the run and
     the final table; bad input is one line and exit 2."""
@@ -276,6 +289,8 @@ def run_from_args(args) -> int:
                                         else "127.0.0.1")     # no API served: nothing to guard
         run_dir = Path(args.run_dir or f"runs/{cfg.preset}-{time.strftime('%Y%m%d-%H%M%S')}")
         total = None if args.duration is not None else cfg.learning.episodes
+        if note := few_cores_note(args.address, os.cpu_count()):
+            print(note, file=sys.stderr)
         with _progress_bar(total, args.json) as (progress, on_progress):
             try:
                 with stop_on_signals() as stopped:

@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 
 from sagmcs.train import checkpoint as ckpt
+from services.launcher import few_cores_note
 
 pytestmark = pytest.mark.slow
 
@@ -181,3 +182,12 @@ def test_a_port_in_use_is_one_line_and_the_retry_is_not_refused(tmp_path):
     assert len(error) == 1 and f"cannot bind 127.0.0.1:{port}" in error[0], proc.stderr[-2000:]
     assert "Traceback" not in proc.stderr
     assert not (run / "config.json").exists()
+    note = few_cores_note(None, os.cpu_count())        # on 2 cores (CI): printed before start-up
+    assert note is None or note in proc.stderr
+
+
+def test_the_few_cores_note_is_for_local_clusters_on_small_machines():
+    assert "--serial" in few_cores_note(None, 2) and "on 2 CPUs" in few_cores_note(None, 2)
+    assert "on 1 CPU " in few_cores_note(None, 1)
+    assert few_cores_note(None, 3) is None and few_cores_note(None, None) is None
+    assert few_cores_note("127.0.0.1:6379", 2) is None         # a cluster: its size is unknown
