@@ -289,9 +289,8 @@ def run_from_args(args) -> int:
                                         else "127.0.0.1")     # no API served: nothing to guard
         run_dir = Path(args.run_dir or f"runs/{cfg.preset}-{time.strftime('%Y%m%d-%H%M%S')}")
         total = None if args.duration is not None else cfg.learning.episodes
-        if note := few_cores_note(args.address, os.cpu_count()):
-            print(note, file=sys.stderr)
-        with _progress_bar(total, args.json) as (progress, on_progress):
+        note = few_cores_note(args.address, os.cpu_count())
+        with _progress_bar(total, args.json, note) as (progress, on_progress):
             try:
                 with stop_on_signals() as stopped:
                     result = train_distributed(
@@ -318,7 +317,8 @@ def run_from_args(args) -> int:
 
 
 @contextlib.contextmanager
-def _progress_bar(total: int | None, disabled: bool):
+def _progress_bar(total: int | None, disabled: bool, note: str | None = None):
+    """The training bar on stderr; ``note`` is printed above it once training has started."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from sagmcs.cli.common import console
@@ -329,6 +329,10 @@ def _progress_bar(total: int | None, disabled: bool):
         task = progress.add_task("train", total=total, status="starting Ray")
 
         def on_progress(row):
+            nonlocal note
+            if note is not None:
+                progress.console.print(note, markup=False, highlight=False, soft_wrap=True)
+                note = None
             if row.get("evaluation") is not None:
                 return
             cfe = "–" if row.get("eval_cfe") is None else f"{row['eval_cfe']:.3f}"

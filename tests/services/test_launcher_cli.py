@@ -105,6 +105,8 @@ def test_a_bug_in_an_actor_task_stops_training_cleanly(tmp_path, fault, componen
         # a resumable run: the learner's periodic checkpoint exists before the fault
         first = _train(run, "--episodes", "8")
         assert first.returncode == 0, first.stderr[-2000:]
+        note = few_cores_note(None, os.cpu_count())       # on 2 cores (CI): once, when it trains
+        assert note is None or first.stderr.count(note) == 1, first.stderr[-2000:]
         flags.append("--resume")
     before = len((run / "training.jsonl").read_text().splitlines()) if run.exists() else 0
     proc = _train(run, *flags, env={"SAGMCS_FAULT": fault})
@@ -182,8 +184,7 @@ def test_a_port_in_use_is_one_line_and_the_retry_is_not_refused(tmp_path):
     assert len(error) == 1 and f"cannot bind 127.0.0.1:{port}" in error[0], proc.stderr[-2000:]
     assert "Traceback" not in proc.stderr
     assert not (run / "config.json").exists()
-    note = few_cores_note(None, os.cpu_count())        # on 2 cores (CI): printed before start-up
-    assert note is None or note in proc.stderr
+    assert "serial trainer" not in proc.stderr             # no hint for a run that never started
 
 
 def test_the_few_cores_note_is_for_local_clusters_on_small_machines():
