@@ -108,3 +108,11 @@ def test_flop_counter_counts_the_fused_conv_like_the_plain_one(monkeypatch):
     monkeypatch.setattr(fused, "_FUSED_OP", None)
     assert with_kernel == flops() > 0
 
+
+
+def test_conv_relu_runs_under_inference_mode_like_conv_then_relu():
+    conv = nn.Conv2d(3, 8, 3, padding=1)
+    x = torch.randn(512, 3, 9, 9)
+    with torch.inference_mode():
+        assert fusable(conv, x)
+        torch.testing.assert_close(conv_relu(conv, x), torch.relu(conv(x)), rtol=0, atol=1e-6)
