@@ -141,16 +141,17 @@ def test_learner_margin_respects_the_battery_threshold():
 
 def test_many_margin_updates_make_the_expert_action_the_argmax():
     cfg = load_config("tiny", ["learning.demo_margin=0.5", "learning.lr=3e-3"])
+    torch.manual_seed(0)               # the initial weights: not whatever an earlier test left
     learner = make_learner(cfg)
     batch = _demo_batch(cfg, demo_rows=8)
-    for _ in range(150):
+    for _ in range(300):               # 150 left 0.875–0.97 of the 32 UAV-steps, by the seed
         learner.update(batch)
     from sagmcs.learning.learner import _tensors
     inp, hidden, *_ = _tensors(batch)
     with torch.no_grad():
         q, _ = learner.model(inp, hidden)
     agree = (q.argmax(-1).numpy() == batch["actions"]).mean()
-    assert agree > 0.9, agree
+    assert agree >= 0.95, agree
 
 
 @pytest.mark.parametrize("override, field", [
