@@ -1,5 +1,6 @@
 """malloc keeps freed memory in processes that train: repeated large allocations stop faulting."""
 
+import os
 import subprocess
 import sys
 
@@ -26,7 +27,7 @@ print(took, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
 
 def _probe(keep: str) -> tuple[str, int]:
     out = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True, check=True,
-                         env={"SAGMCS_KEEP_FREED_MEMORY": keep, "PATH": "/usr/bin:/bin"})
+                         env={**os.environ, "SAGMCS_KEEP_FREED_MEMORY": keep})
     took, faults = out.stdout.split()
     return took, int(faults)
 

@@ -36,8 +36,8 @@ def test_conv_relu_matches_conv_then_relu_in_values_and_gradients(stride, bf16):
         fused_out = _grads(conv, x, conv_relu)
         plain_out = _grads(conv, x, lambda c, v: torch.relu(c(v)))
     assert fused_out[0].dtype == (torch.bfloat16 if bf16 else torch.float32)
-    for got, want in zip(fused_out, plain_out):
-        torch.testing.assert_close(got, want, rtol=0, atol=1e-6 if not bf16 else 1e-2)
+    for got, want in zip(fused_out, plain_out):     # the same oneDNN kernels: equal bits
+        torch.testing.assert_close(got, want, rtol=0, atol=0)
     assert (fused_out[0] == 0).any() and (fused_out[0] > 0).any()       # the mask was exercised
 
 
@@ -46,6 +46,26 @@ def test_conv_relu_leaves_the_input_gradient_alone_when_none_is_asked():
     y = conv_relu(conv, torch.randn(512, 2, 6, 6))
     y.sum().backward()
     assert conv.weight.grad is not None and conv.bias.grad is not None
+
+
+def test_only_the_gradients_autograd_asks_for_are_computed():
+    torch.manual_seed(0)
+    conv = nn.Conv2d(3, 8, 3, padding=1)
+    conv.bias.requires_grad_(False)
+    x = torch.randn(256, 3, 9, 9)
+    conv_relu(conv, x).sum().backward()
+    weight_grad = conv.weight.grad.clone()
+    conv.weight.grad = None
+    torch.relu(conv(x)).sum().backward()
+    assert conv.bias.grad is None
+    torch.testing.assert_close(weight_grad, conv.weight.grad, rtol=0, atol=1e-6)
+
+
+def test_the_kernel_is_taken_from_min_positions_input_positions_on():
+    conv = nn.Conv2d(2, 4, 3, padding=1)
+    n = fused.MIN_POSITIONS // (8 * 16)                  # a non-square 8 × 16 grid
+    assert fusable(conv, torch.zeros(n, 2, 8, 16)) and not fusable(conv, torch.zeros(n - 1, 2, 8, 16))
+    assert fused.MIN_POSITIONS % (8 * 16) == 0
 
 
 def test_convs_the_kernel_cannot_take_fall_back_to_conv_then_relu():
