@@ -67,9 +67,9 @@ class GridEncoder(nn.Module):
         feature = grid.contiguous(memory_format=torch.channels_last)
         for conv in self.convs[::2]:                          # (Conv2d, ReLU) pairs
             feature = conv_relu(conv, feature)
-        return self.fcs[1:](self._first_fc_nhwc(feature))
+        return self.fcs[1:](self._first_fc(feature))
 
-    def _first_fc_nhwc(self, feature: Tensor) -> Tensor:
+    def _first_fc(self, feature: Tensor) -> Tensor:
         """The first Linear on the channels_last conv output (N, C, H, W). The layer's weight has
         its columns in (C, H, W) order (the checkpoints' layout); one of the two operands has to
         be permuted to match the other, and the smaller one is: for a large batch (the learner)

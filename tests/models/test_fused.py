@@ -41,7 +41,7 @@ def test_conv_relu_matches_conv_then_relu_in_values_and_gradients(stride, bf16):
     assert (fused_out[0] == 0).any() and (fused_out[0] > 0).any()       # the mask was exercised
 
 
-def test_conv_relu_leaves_the_input_gradient_alone_when_none_is_asked():
+def test_conv_relu_backward_runs_when_the_input_needs_no_gradient():
     conv = nn.Conv2d(2, 4, 3, padding=1)
     y = conv_relu(conv, torch.randn(512, 2, 6, 6))
     y.sum().backward()
