@@ -159,7 +159,7 @@ def build_service(cfg: Config, run: RunDir, resume: bool) -> Service:
     :class:`Component`; waits until every one answers."""
     from sagmcs.models import build_model
     from services.evaluator import EvaluatorActor
-    from services.learner import LearnerActor
+    from services.learner import LearnerActor, batches_per_call
     from services.replay_shard import ReplayShard, shard_capacity
     from services.rollout import RolloutActor, WeightsStore
 
@@ -167,8 +167,10 @@ def build_service(cfg: Config, run: RunDir, resume: bool) -> Service:
     hidden = getattr(build_model(cfg.model, cfg.env), "hidden_size", 0)
     capacity = shard_capacity(cfg, S, hidden)
     spi = cfg.replay.samples_per_insert
-    min_size = max(-(-cfg.replay.min_size // S), ln.batch_size // S + 1)
-    error_buffer = spi * max(cfg.services.envs_per_actor * cfg.env.episode_length, ln.batch_size) * 2.0
+    per_call = -(-ln.batch_size * batches_per_call(cfg) // S)      # rows a shard renders per call
+    min_size = max(-(-cfg.replay.min_size // S), per_call + 1)
+    error_buffer = max(spi * max(cfg.services.envs_per_actor * cfg.env.episode_length,
+                                 ln.batch_size) * 2.0, 2.0 * per_call)
     store = WeightsStore.remote()
     shards = [Component(f"shard-{i}", lambda i=i: ReplayShard.remote(
         cfg, i, capacity, hidden, min_size, spi, error_buffer, seed=ln.seed)) for i in range(S)]

@@ -1,8 +1,9 @@
 """The learner actor (DESIGN §4.1): owns ``sagmcs.learning.make_learner(cfg)``; samples from all
-replay shards in parallel (one call per shard, the batch split across them), prefetches the next
-batch while it trains, publishes weights every K updates (one ``ray.put`` per version, the ref
-handed to the :class:`~services.rollout.WeightsStore`), and writes checkpoints in the serial
-trainer's format (``sagmcs.train.checkpoint``), counters included.
+replay shards in parallel (one call per shard, the rows split across them), ``services.sample_batches``
+batches per call (one large transfer, trained on in turn), prefetches the next such chunk while it
+trains, publishes weights every K updates (one ``ray.put`` per version, the ref handed to the
+:class:`~services.rollout.WeightsStore`), and writes checkpoints in the serial trainer's format
+(``sagmcs.train.checkpoint``), counters included.
 
 The weights version is the number of updates the weights have seen, as in the serial trainer.
 """
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -18,12 +20,27 @@ import numpy as np
 import ray
 
 from sagmcs.learning.learner import make_learner
-from sagmcs.replay import concat_batches
+from sagmcs.replay import concat_batches, full_obs_bytes_per_step, split_batch
 from sagmcs.train import checkpoint as ckpt
 from services.faults import FaultPoint
 
 #: Seconds a shard that failed to answer (empty, rate limited, dead) is left out of the split.
 SKIP_SECONDS = 1.0
+#: The most bytes of rendered observations one chunk of batches may hold (it is a transfer through
+#: the object store, which ``services.launcher`` caps at 1 GB on a local cluster).
+CHUNK_BYTES = 64 * 1024 ** 2
+
+
+def batches_per_call(cfg) -> int:
+    """Batches one sample call asks for: ``services.sample_batches``, fewer when that chunk's
+    observations (at most ``full_obs_bytes_per_step`` per row, current and next) would exceed
+    ``CHUNK_BYTES`` (one at a time for the ``paper`` preset's 200 MB batches) or its rows would
+    not fit a shard (``replay.capacity / services.num_shards`` steps); at least one."""
+    B, S = cfg.learning.batch_size, cfg.services.num_shards
+    batch_bytes = 2 * B * full_obs_bytes_per_step(cfg.env)
+    shard_steps = max(cfg.env.episode_length, cfg.replay.capacity // S)
+    return max(1, min(int(cfg.services.sample_batches), CHUNK_BYTES // batch_bytes,
+                      (shard_steps - 1) * S // B))
 
 
 def split(total: int, parts: int) -> list[int]:
@@ -61,6 +78,8 @@ class LearnerActor:
         self.version = -1
         self.skip_until = [0.0] * len(self.shards)
         self.next = None              # prefetched sample calls
+        self.chunk = batches_per_call(cfg)
+        self.ready: deque = deque()   # batches of the last chunk not trained on yet
         self.stats: dict[str, float] = {}
         self.sample_failures = 0
         self.wait_seconds = self.update_seconds = 0.0     # waiting for batches / in updates
@@ -132,6 +151,23 @@ class LearnerActor:
             return None
         return concat_batches(parts)
 
+    def _next_batch(self, batch_size: int) -> dict[str, Any] | None:
+        """The next batch of the current chunk; when it is used up, the prefetched chunk (the
+        calls for the one after are issued as soon as it arrives, so they render while it trains).
+        None when the shards could not serve a whole chunk in time."""
+        if not self.ready:
+            rows = batch_size * self.chunk
+            calls = self.next if self.next is not None else self._issue(rows)
+            self.next = None
+            waited = time.monotonic()
+            chunk = self._collect(calls)
+            self.next = self._issue(rows)
+            self.wait_seconds += time.monotonic() - waited
+            if chunk is None:
+                return None
+            self.ready.extend(split_batch(chunk, self.chunk))
+        return self.ready.popleft()
+
     # ------------------------------------------------------------------ training
     def train(self, max_updates: int, max_seconds: float = 2.0) -> dict[str, Any]:
         """Up to ``max_updates`` updates (fewer when the shards make it wait, or after
@@ -141,12 +177,7 @@ class LearnerActor:
         batch_size = self.cfg.learning.batch_size
         done, lags = 0, []
         while done < max_updates and time.monotonic() - started < max_seconds:
-            calls = self.next if self.next is not None else self._issue(batch_size)
-            self.next = None
-            waited = time.monotonic()
-            batch = self._collect(calls)
-            self.next = self._issue(batch_size)          # prefetch while this batch trains
-            self.wait_seconds += time.monotonic() - waited
+            batch = self._next_batch(batch_size)
             if batch is None:
                 break
             computed = time.monotonic()
@@ -175,4 +206,4 @@ class LearnerActor:
         return counters
 
 
-__all__ = ["LearnerActor", "split"]
+__all__ = ["LearnerActor", "batches_per_call", "split"]

@@ -70,6 +70,7 @@ def test_yaml_and_json_files(tmp_path):
     ("replay.min_size=100000", "replay.min_size"),
     ("services.grpc_port=70000", "services.grpc_port"),
     ("services.learner_threads=-1", "services.learner_threads"),
+    ("services.sample_batches=0", "services.sample_batches"),
 ])
 def test_invalid_values_name_the_field(override, field):
     with pytest.raises(ConfigError) as err:

@@ -282,6 +282,11 @@ class ServicesConfig:
     """Batched envs per actor."""
     num_shards: int = 2
     """Replay shards."""
+    sample_batches: int = 8
+    """Learner batches each sample call to the shards renders at once (the learner trains on them in
+    turn while the next such chunk is prefetched): fewer, larger transfers than one call per
+    update; a chunk's batches were drawn up to this many updates before they train. Fewer when a
+    chunk would exceed 64 MB (the ``paper`` preset: one) or not fit a replay shard."""
     learner_threads: int = 0
     """Torch threads of the learner; 0 = the CPU count of its machine (the learner is the usual
     bottleneck; rollout actors, shards and the evaluator run one thread each)."""

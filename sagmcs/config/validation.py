@@ -124,7 +124,7 @@ def validate(cfg: Config) -> None:
     _positive_int(rp, "replay", "max_bytes")
 
     sv = cfg.services
-    for name in ("num_actors", "envs_per_actor", "num_shards"):
+    for name in ("num_actors", "envs_per_actor", "num_shards", "sample_batches"):
         _positive_int(sv, "services", name)
     _positive_int(sv, "services", "learner_threads", minimum=0)
     for name in ("metrics_port", "grpc_port"):

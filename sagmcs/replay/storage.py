@@ -67,6 +67,21 @@ def concat_batches(parts: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+
+def split_batch(batch: dict[str, Any], parts: int) -> list[dict[str, Any]]:
+    """``parts`` batches of the rows of ``batch`` taken in turn (rows i, i + parts, …), so that
+    each part draws on every block of rows alike: a batch joined from several replay shards
+    splits into parts that each hold rows of every shard. ``parts`` = 1 gives ``[batch]``."""
+    if isinstance(parts, bool) or int(parts) != parts or parts < 1:
+        raise ValueError(f"parts: expected an integer >= 1, got {parts!r}")
+    if parts == 1:
+        return [batch]
+
+    def take(tree, i):
+        return {key: None if value is None else take(value, i) if isinstance(value, dict)
+                else value[i::parts] for key, value in tree.items()}
+    return [take(batch, i) for i in range(int(parts))]
+
 class CompactReplay:
     """Fixed-capacity ring of ``capacity_steps`` env steps (transitions) holding whole episodes.
 

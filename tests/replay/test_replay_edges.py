@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from sagmcs.config import load_config
-from sagmcs.replay import CompactReplay, concat_batches
+from sagmcs.replay import CompactReplay, concat_batches, split_batch
 from tests.replay.test_replay import run_episodes
 
 
@@ -70,6 +70,22 @@ def test_concat_batches_joins_in_order_and_keeps_none_and_nesting():
     assert both["a"].tolist() == [0, 1, 2, 3, 4] and both["hidden"] is None
     assert both["obs"]["x"].shape == (5, 2) and both["obs"]["x"][3:].sum() == 4
 
+
+
+def test_split_batch_deals_rows_in_turn_so_every_part_holds_rows_of_every_shard():
+    shard0 = {"a": np.arange(4), "obs": {"x": np.arange(8).reshape(4, 2)}, "hidden": None}
+    shard1 = {"a": np.arange(10, 14), "obs": {"x": np.arange(10, 18).reshape(4, 2)}, "hidden": None}
+    parts = split_batch(concat_batches([shard0, shard1]), 4)
+    assert [p["a"].tolist() for p in parts] == [[0, 10], [1, 11], [2, 12], [3, 13]]
+    assert parts[1]["obs"]["x"].tolist() == [[2, 3], [12, 13]]
+    assert all(p["hidden"] is None for p in parts)
+    whole = concat_batches([shard0, shard1])
+    assert split_batch(whole, 1) == [whole]
+    assert sorted(np.concatenate([p["a"] for p in split_batch(whole, 3)]).tolist()) \
+        == sorted(whole["a"].tolist())                  # uneven parts: every row exactly once
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="parts"):
+            split_batch(whole, bad)
 
 def test_samplers_reach_both_ends_of_their_window():
     from sagmcs.replay.samplers import Recent, uniform

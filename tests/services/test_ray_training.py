@@ -299,6 +299,28 @@ def test_replay_shard_rate_limits_with_timeouts(cluster):
         ray.kill(shard)
 
 
+
+def test_the_learner_trains_on_a_chunk_of_batches_per_sample_call(cluster, tmp_path):
+    from services.learner import LearnerActor
+    from services.rollout import WeightsStore
+    cfg = quick_cfg("services.sample_batches=4", "services.num_shards=1")
+    episodes, hidden = _episodes(cfg)                  # 2 episodes of 10 steps
+    shard = ReplayShard.remote(cfg, 0, 400, hidden, 33, 100.0, 1e6)
+    store = WeightsStore.remote()
+    learner = LearnerActor.remote(cfg, str(tmp_path), store, [shard])
+    try:
+        for _ in range(2):                             # 40 steps: a chunk is 32 rows
+            assert ray.get(shard.insert.remote(episodes, 1.0)) is True
+        out = ray.get(learner.train.remote(8, 60.0))
+        assert out["done"] == 8 and out["sample_failures"] == 0
+        stats = ray.get(shard.stats.remote())
+        # 8 updates from 2 chunks of 4 batches (32 rows a call), the third chunk prefetched
+        assert 2 <= stats["samples"] <= 3
+        assert stats["sampled_transitions"] == stats["samples"] * 4 * cfg.learning.batch_size
+    finally:
+        for handle in (learner, store, shard):
+            ray.kill(handle)
+
 def test_serial_and_distributed_runs_write_the_same_files(first_run, tmp_path):
     """The same config trained serially and on Ray: the same run-directory layout, the same kinds
     of records, checkpoints and best.pt, and the same replay ratio (samples per inserted step)."""
