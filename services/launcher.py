@@ -160,6 +160,7 @@ def build_service(cfg: Config, run: RunDir, resume: bool) -> Service:
     from sagmcs.models import build_model
     from services.evaluator import EvaluatorActor
     from services.learner import LearnerActor, batches_per_call
+    from services.placement import learner_threads, plan_cores
     from services.replay_shard import ReplayShard, shard_capacity
     from services.rollout import RolloutActor, WeightsStore
 
@@ -171,20 +172,25 @@ def build_service(cfg: Config, run: RunDir, resume: bool) -> Service:
     min_size = max(-(-cfg.replay.min_size // S), per_call + 1)
     error_buffer = max(spi * max(cfg.services.envs_per_actor * cfg.env.episode_length,
                                  ln.batch_size) * 2.0, 2.0 * per_call)
+    plan = plan_cores(cfg)
+    mine, others = (plan.learner, plan.others) if plan else (None, None)
+    threads = learner_threads(cfg, plan)
     store = WeightsStore.remote()
     shards = [Component(f"shard-{i}", lambda i=i: ReplayShard.remote(
-        cfg, i, capacity, hidden, min_size, spi, error_buffer, seed=ln.seed)) for i in range(S)]
+        cfg, i, capacity, hidden, min_size, spi, error_buffer, seed=ln.seed), others)
+        for i in range(S)]
     gpus = learner_gpus(cfg)
     floor = [0]          # the highest weights version seen, for a re-created learner
     learner = Component("learner", lambda: LearnerActor.options(num_gpus=gpus).remote(
         cfg, str(run.path), store, [s.handle for s in shards],
         max(1, round(cfg.updates_per_episode)),
         resume or run.latest_checkpoint() is not None,     # a re-created learner resumes
-        version_floor=floor[0]))
-    actors = [Component(f"rollout-{i}", lambda i=i: RolloutActor.remote(cfg, i))
+        version_floor=floor[0], threads=threads), mine)
+    actors = [Component(f"rollout-{i}", lambda i=i: RolloutActor.remote(cfg, i), others)
               for i in range(cfg.services.num_actors)]
     service = Service(store, shards, learner, actors,
-                      Component("evaluator", lambda: EvaluatorActor.remote(cfg)), floor)
+                      Component("evaluator", lambda: EvaluatorActor.remote(cfg), others), floor,
+                      plan)
     components = service.components()
     for c in components:
         try:

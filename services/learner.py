@@ -51,9 +51,10 @@ def split(total: int, parts: int) -> list[int]:
 @ray.remote(num_cpus=0.5, max_restarts=0)
 class LearnerActor:
     def __init__(self, cfg, run_dir: str, store, shards: list, publish_every: int = 8,
-                 resume: bool = False, sample_timeout: float = 0.5, version_floor: int = 0):
+                 resume: bool = False, sample_timeout: float = 0.5, version_floor: int = 0,
+                 threads: int = 0):
         import torch
-        torch.set_num_threads(cfg.services.learner_threads or os.cpu_count() or 1)
+        torch.set_num_threads(threads or cfg.services.learner_threads or os.cpu_count() or 1)
         self.cfg = cfg
         self.checkpoints = Path(run_dir) / "checkpoints"
         self.store, self.shards = store, list(shards)

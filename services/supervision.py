@@ -9,6 +9,7 @@ from typing import Any, Callable
 import ray
 
 from sagmcs.train.loop import Counters
+from services.placement import pin
 
 #: Errors that mean "the actor died" (or is restarting) for a call.
 ACTOR_ERRORS = (ray.exceptions.RayActorError,)
@@ -30,8 +31,10 @@ class TaskFailed(Exception):
 class Component:
     """One supervised actor: its handle, last known pid, restarts and consecutive failures."""
 
-    def __init__(self, name: str, make: Callable[[], Any]):
+    def __init__(self, name: str, make: Callable[[], Any], cpus: tuple[int, ...] | None = None):
         self.name, self.make = name, make
+        self.cpus = cpus
+        """Cores its process is pinned to, again whenever a new pid shows (None: not pinned)."""
         self.handle = make()
         self.pid: int | None = None
         self.restarts = 0
@@ -42,6 +45,8 @@ class Component:
     def seen(self, pid: int | None) -> None:
         if pid is not None and self.pid is not None and pid != self.pid and self.state == "running":
             self.restarts += 1          # restarted by Ray between two calls of ours
+        if pid is not None and pid != self.pid and self.cpus:
+            pin(pid, self.cpus)
         if pid is not None:
             self.pid = pid
         self.failures = 0

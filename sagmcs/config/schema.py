@@ -288,8 +288,13 @@ class ServicesConfig:
     update; a chunk's batches were drawn up to this many updates before they train. Fewer when a
     chunk would exceed 64 MB (the ``paper`` preset: one) or not fit a replay shard."""
     learner_threads: int = 0
-    """Torch threads of the learner; 0 = the CPU count of its machine (the learner is the usual
-    bottleneck; rollout actors, shards and the evaluator run one thread each)."""
+    """Torch threads of the learner; 0 = its cores when ``pin_cores`` applies (all but ⌈num_actors /
+    2⌉ of the machine), else the CPU count of its machine (the learner is the usual bottleneck;
+    rollout actors, shards and the evaluator run one thread each)."""
+    pin_cores: bool = True
+    """On a one-node cluster on the driver's machine, pin the learner to ``learner_threads`` cores of
+    its own and every other component to the rest (no pinning with fewer than 2 cores, or none
+    left); elsewhere Ray places the processes."""
     metrics_port: int = 9100
     """Prometheus endpoint port."""
     grpc_port: int = 50051

@@ -106,6 +106,7 @@ def cluster():
 def first_run(cluster, tmp_path_factory):
     path = tmp_path_factory.mktemp("ray") / "run"
     rows, scraped, statuses, refusals = [], [], [], []
+    cores = {}
 
     def on_progress(row):
         rows.append(row)
@@ -119,6 +120,8 @@ def first_run(cluster, tmp_path_factory):
                 stub = pb_grpc.EvaluatorStub(channel)
                 statuses.append(stub.GetStatus(pb.GetStatusRequest(), timeout=10,
                                                metadata=(("authorization", f"Bearer {TOKEN}"),)))
+                for c in statuses[0].components:       # while the processes run
+                    cores[c.name] = sorted(os.sched_getaffinity(c.pid))
                 try:
                     stub.GetStatus(pb.GetStatusRequest(), timeout=10)
                 except grpc.RpcError as exc:
@@ -128,9 +131,11 @@ def first_run(cluster, tmp_path_factory):
 
     result = train_distributed(quick_cfg(episodes=24), path, on_progress=on_progress,
                                endpoints=Endpoints(metrics_port=0, grpc_port=0, token=TOKEN))
+    CORES[path] = cores
     return path, result, rows, scraped, statuses, refusals
 
 
+CORES = {}          # run path -> {component: the cores its process ran on mid-run}
 TOKEN = "a-bearer-token-for-the-run"
 
 
@@ -202,6 +207,19 @@ def test_grpc_status_during_training_lists_components(first_run):
     components = {c.name: c for c in status.components}
     assert {"learner", "shard-0", "shard-1", "rollout-0", "rollout-1"} <= set(components)
     assert all(c.pid > 0 for c in components.values())
+
+
+def test_the_learner_runs_on_a_core_of_its_own(first_run):
+    from services.placement import split_cores
+    cores = CORES[first_run[0]]
+    plan = split_cores(sorted(os.sched_getaffinity(0))[:2], 2)     # the 2-CPU cluster's cores
+    if plan is None:                       # a 1-core machine: nothing to split, nothing pinned
+        assert len(set(map(tuple, cores.values()))) == 1
+        return
+    assert cores["learner"] == list(plan.learner)
+    others = {name: c for name, c in cores.items() if name != "learner"}
+    assert {"shard-0", "shard-1", "rollout-0", "rollout-1", "evaluator"} <= set(others)
+    assert all(c == list(plan.others) for c in others.values()), others
 
 
 def test_resume_continues_counters(first_run, tmp_path):
