@@ -48,11 +48,36 @@ def split(total: int, parts: int) -> list[int]:
     return [base + (1 if i < extra else 0) for i in range(parts)]
 
 
+class TargetPrefetch:
+    """Runs the learner's updates while a thread of its own, on ``cpus`` (cores the learner's
+    own threads do not use), computes the target network's values of the batch after: the
+    update then skips that forward pass. Nothing is computed ahead across a target copy, so every
+    update is the one the learner would make alone."""
+
+    def __init__(self, learner, cpus: tuple[int, ...]):
+        from concurrent.futures import ThreadPoolExecutor
+        self.learner = learner
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="targets",
+                                       initializer=os.sched_setaffinity, initargs=(0, cpus))
+        self.ahead: tuple[dict, Any] | None = None        # (batch, future of its target values)
+        self.used = 0                                        # updates that got them ahead
+
+    def update(self, batch: dict[str, Any], following: dict[str, Any] | None) -> dict[str, float]:
+        next_q = None
+        if self.ahead is not None and self.ahead[0] is batch:
+            next_q = self.ahead[1].result()
+            self.used += 1
+        self.ahead = None
+        if following is not None and self.learner.target_kept_by_next_update():
+            self.ahead = following, self.pool.submit(self.learner.target_values, following)
+        return self.learner.update(batch, next_q=next_q)
+
+
 @ray.remote(num_cpus=0.5, max_restarts=0)
 class LearnerActor:
     def __init__(self, cfg, run_dir: str, store, shards: list, publish_every: int = 8,
                  resume: bool = False, sample_timeout: float = 0.5, version_floor: int = 0,
-                 threads: int = 0):
+                 threads: int = 0, helper_cpus: tuple[int, ...] | None = None):
         import torch
         torch.set_num_threads(threads or cfg.services.learner_threads or os.cpu_count() or 1)
         self.cfg = cfg
@@ -85,6 +110,9 @@ class LearnerActor:
         self.sample_failures = 0
         self.wait_seconds = self.update_seconds = 0.0     # waiting for batches / in updates
         self.fault = FaultPoint("learner")
+        self.targets = TargetPrefetch(self.learner, helper_cpus) \
+            if helper_cpus and cfg.services.prefetch_targets and hasattr(self.learner, "target_values") \
+            else None
         self.publish()
 
     # ------------------------------------------------------------------ plumbing
@@ -182,7 +210,10 @@ class LearnerActor:
             if batch is None:
                 break
             computed = time.monotonic()
-            self.stats = self.learner.update(batch)
+            if self.targets is not None:
+                self.stats = self.targets.update(batch, self.ready[0] if self.ready else None)
+            else:
+                self.stats = self.learner.update(batch)
             self.update_seconds += time.monotonic() - computed
             self.updates += 1
             done += 1

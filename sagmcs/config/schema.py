@@ -295,6 +295,9 @@ class ServicesConfig:
     """On a one-node cluster on the driver's machine, pin the learner to ``learner_threads`` cores of
     its own and every other component to the rest (no pinning with fewer than 2 cores, or none
     left); elsewhere Ray places the processes."""
+    prefetch_targets: bool = True
+    """With pinned cores, the learner computes the next batch's target-network values on a thread
+    on the other components' cores while it updates (the same values; not across a target copy)."""
     metrics_port: int = 9100
     """Prometheus endpoint port."""
     grpc_port: int = 50051

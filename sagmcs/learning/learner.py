@@ -139,15 +139,30 @@ class QLearner(Learner):
         self.entropy_target = losses.target_entropy(NUM_ACTIONS, ln.target_entropy_fraction)
         self.updates = 0
 
-    def update(self, batch: dict[str, Any]) -> dict[str, float]:
+    def target_values(self, batch: dict[str, Any]) -> torch.Tensor:
+        """The target network's Q(s', ·) of ``batch`` (float32), what :meth:`update` bootstraps
+        from: computed ahead (e.g. on another thread while an update runs) it gives the same
+        update, as long as no target copy falls in between (:meth:`target_kept_by_next_update`)."""
+        next_inp, next_hidden = _inputs(batch, "next_", self.device)
+        with torch.no_grad(), _autocast(self.precision, self.device):
+            next_q, _ = self.target(next_inp, next_hidden)
+        return next_q.float()
+
+    def target_kept_by_next_update(self) -> bool:
+        """Whether the next :meth:`update` leaves the target network as it is (no copy after it)."""
+        return (self.updates + 1) % self.cfg.learning.target_update_interval != 0
+
+    def update(self, batch: dict[str, Any], next_q: torch.Tensor | None = None) -> dict[str, float]:
+        """One step; ``next_q``: :meth:`target_values` of ``batch`` when computed ahead."""
         ln = self.cfg.learning
         inp, hidden, next_inp, next_hidden, actions, rewards, done = _tensors(batch, self.device)
         rewards = rewards * ln.reward_scale
 
         with _autocast(self.precision, self.device):
             q, _ = self.model(inp, hidden)
-            with torch.no_grad():
-                next_q, _ = self.target(next_inp, next_hidden)
+            if next_q is None:
+                with torch.no_grad():
+                    next_q, _ = self.target(next_inp, next_hidden)
         q, next_q = q.float(), next_q.float()
         with torch.no_grad():
             alpha = self.alpha.detach()
