@@ -262,9 +262,10 @@ def main(argv: list[str] | None = None) -> int:
     return cli_main(["train", *(sys.argv[1:] if argv is None else argv)])
 
 
-#: At and below this many CPUs the serial trainer outran the service in every `bench system`
-#: run (0.59–0.85× on 2 cores, docs/benchmarks.md): the learner is the bottleneck and shares them.
-FEW_CORES = 2
+#: At and below this many CPUs the learner cannot have a core of its own (services.pin_cores), and
+#: the serial trainer outran the service in every `bench system` run that shared the cores
+#: (0.59–0.85× on 2 cores unpinned, docs/benchmarks.md): the learner is the bottleneck.
+FEW_CORES = 1
 
 
 def few_cores_note(address: str | None, cpus: int | None) -> str | None:

@@ -181,10 +181,11 @@ class LearnerActor:
         return concat_batches(parts)
 
     def _next_batch(self, batch_size: int) -> dict[str, Any] | None:
-        """The next batch of the current chunk; when it is used up, the prefetched chunk (the
-        calls for the one after are issued as soon as it arrives, so they render while it trains).
-        None when the shards could not serve a whole chunk in time."""
-        if not self.ready:
+        """The next batch of the current chunk. At its last batch the prefetched chunk is
+        collected, so that the batch after is always at hand (for :class:`TargetPrefetch`), and the
+        calls for the one after that are issued at once: they render while the chunk trains.
+        None when nothing is left and the shards could not serve a whole chunk in time."""
+        if len(self.ready) <= 1:
             rows = batch_size * self.chunk
             calls = self.next if self.next is not None else self._issue(rows)
             self.next = None
@@ -192,10 +193,9 @@ class LearnerActor:
             chunk = self._collect(calls)
             self.next = self._issue(rows)
             self.wait_seconds += time.monotonic() - waited
-            if chunk is None:
-                return None
-            self.ready.extend(split_batch(chunk, self.chunk))
-        return self.ready.popleft()
+            if chunk is not None:
+                self.ready.extend(split_batch(chunk, self.chunk))
+        return self.ready.popleft() if self.ready else None
 
     # ------------------------------------------------------------------ training
     def train(self, max_updates: int, max_seconds: float = 2.0) -> dict[str, Any]:

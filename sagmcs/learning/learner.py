@@ -46,10 +46,11 @@ def _to(array, device: torch.device, dtype=None) -> torch.Tensor:
     return t.pin_memory().to(device, non_blocking=True)
 
 
-def _tensors(batch: dict[str, Any], device: torch.device = torch.device("cpu")):
-    """(inputs, hidden, next inputs, next hidden, actions, rewards, done) of a replay batch."""
+def _tensors(batch: dict[str, Any], device: torch.device = torch.device("cpu"), with_next: bool = True):
+    """(inputs, hidden, next inputs, next hidden, actions, rewards, done) of a replay batch (the
+    next ones None without ``with_next``)."""
     inp, hidden = _inputs(batch, "", device)
-    next_inp, next_hidden = _inputs(batch, "next_", device)
+    next_inp, next_hidden = _inputs(batch, "next_", device) if with_next else (None, None)
     return (inp, hidden, next_inp, next_hidden, _to(batch["actions"], device, torch.long),
             _to(batch["rewards"], device, torch.float32), _to(batch["done"], device, torch.bool))
 
@@ -155,7 +156,8 @@ class QLearner(Learner):
     def update(self, batch: dict[str, Any], next_q: torch.Tensor | None = None) -> dict[str, float]:
         """One step; ``next_q``: :meth:`target_values` of ``batch`` when computed ahead."""
         ln = self.cfg.learning
-        inp, hidden, next_inp, next_hidden, actions, rewards, done = _tensors(batch, self.device)
+        inp, hidden, next_inp, next_hidden, actions, rewards, done = _tensors(
+            batch, self.device, with_next=next_q is None)
         rewards = rewards * ln.reward_scale
 
         with _autocast(self.precision, self.device):

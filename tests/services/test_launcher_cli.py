@@ -105,7 +105,7 @@ def test_a_bug_in_an_actor_task_stops_training_cleanly(tmp_path, fault, componen
         # a resumable run: the learner's periodic checkpoint exists before the fault
         first = _train(run, "--episodes", "8")
         assert first.returncode == 0, first.stderr[-2000:]
-        note = few_cores_note(None, os.cpu_count())       # on 2 cores (CI): once, when it trains
+        note = few_cores_note(None, os.cpu_count())       # on 1 core: once, when it trains
         assert note is None or first.stderr.count(note) == 1, first.stderr[-2000:]
         flags.append("--resume")
     before = len((run / "training.jsonl").read_text().splitlines()) if run.exists() else 0
@@ -188,7 +188,7 @@ def test_a_port_in_use_is_one_line_and_the_retry_is_not_refused(tmp_path):
 
 
 def test_the_few_cores_note_is_for_local_clusters_on_small_machines():
-    assert "--serial" in few_cores_note(None, 2) and "on 2 CPUs" in few_cores_note(None, 2)
-    assert "on 1 CPU " in few_cores_note(None, 1)
-    assert few_cores_note(None, 3) is None and few_cores_note(None, None) is None
-    assert few_cores_note("127.0.0.1:6379", 2) is None         # a cluster: its size is unknown
+    assert "--serial" in few_cores_note(None, 1) and "on 1 CPU " in few_cores_note(None, 1)
+    # from 2 CPUs the learner gets a core of its own and the service outruns the serial trainer
+    assert few_cores_note(None, 2) is None and few_cores_note(None, None) is None
+    assert few_cores_note("127.0.0.1:6379", 1) is None         # a cluster: its size is unknown

@@ -332,8 +332,9 @@ def test_the_learner_trains_on_a_chunk_of_batches_per_sample_call(cluster, tmp_p
         out = ray.get(learner.train.remote(8, 60.0))
         assert out["done"] == 8 and out["sample_failures"] == 0
         stats = ray.get(shard.stats.remote())
-        # 8 updates from 2 chunks of 4 batches (32 rows a call), the third chunk prefetched
-        assert 2 <= stats["samples"] <= 3
+        # 8 updates from chunks of 4 batches (32 rows a call): the second chunk is collected at
+        # the first's last batch (update 4), the third at update 8, the fourth is in flight
+        assert 3 <= stats["samples"] <= 4
         assert stats["sampled_transitions"] == stats["samples"] * 4 * cfg.learning.batch_size
     finally:
         for handle in (learner, store, shard):
