@@ -64,9 +64,11 @@ class TargetPrefetch:
 
     def update(self, batch: dict[str, Any], following: dict[str, Any] | None) -> dict[str, float]:
         next_q = None
-        if self.ahead is not None and self.ahead[0] is batch:
-            next_q = self.ahead[1].result()
-            self.used += 1
+        if self.ahead is not None:
+            values = self.ahead[1].result()         # never left running beside an update
+            if self.ahead[0] is batch:
+                next_q = values
+                self.used += 1
         self.ahead = None
         if following is not None and self.learner.target_kept_by_next_update():
             self.ahead = following, self.pool.submit(self.learner.target_values, following)

@@ -54,3 +54,18 @@ def test_target_values_computed_ahead_give_the_updates_the_learner_makes_alone()
     for key in ("model", "target"):
         for name, value in mine[key].items():
             assert torch.equal(value, theirs[key][name]), (key, name)
+
+
+def test_target_values_computed_for_another_batch_are_not_used():
+    from sagmcs.bench import _sample_batch_source
+    from sagmcs.learning.learner import make_learner
+    cfg = load_config("tiny")
+    replay = _sample_batch_source(cfg, 0, episodes=2)
+    one, two, three = (replay.sample(cfg.learning.batch_size, rng=i) for i in range(3))
+    torch.manual_seed(0)
+    alone = make_learner(cfg)
+    torch.manual_seed(0)
+    ahead = TargetPrefetch(make_learner(cfg), tuple(sorted(os.sched_getaffinity(0))))
+    assert alone.update(one) == ahead.update(one, two)
+    assert alone.update(three) == ahead.update(three, None)     # not the batch computed ahead
+    assert ahead.used == 0
