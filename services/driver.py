@@ -42,8 +42,6 @@ class Service:
     evaluator: Component
     version_floor: list[int] = field(default_factory=lambda: [0])
     """[the highest weights version seen]: what a re-created learner continues from."""
-    cores: Any = None
-    """The :class:`services.placement.CorePlan` the processes are pinned to (None: not pinned)."""
 
     def components(self) -> list[Component]:
         return [self.learner, *self.shards, *self.actors, self.evaluator]

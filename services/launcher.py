@@ -189,8 +189,7 @@ def build_service(cfg: Config, run: RunDir, resume: bool) -> Service:
     actors = [Component(f"rollout-{i}", lambda i=i: RolloutActor.remote(cfg, i), others)
               for i in range(cfg.services.num_actors)]
     service = Service(store, shards, learner, actors,
-                      Component("evaluator", lambda: EvaluatorActor.remote(cfg), others), floor,
-                      plan)
+                      Component("evaluator", lambda: EvaluatorActor.remote(cfg), others), floor)
     components = service.components()
     for c in components:
         try:
