@@ -1,13 +1,18 @@
 """``sagmcs bench system``: end-to-end env steps/s and updates/s of the serial trainer and of the
 Ray service with 1 and 2 rollout actors, in one run, at the same samples-per-insert ratio.
 
-    sagmcs bench system --preset small --seconds 60 [--json]
+    sagmcs bench system --preset small --seconds 60 [--repeats 3] [--json]
+
+With ``--repeats N`` the modes alternate N times (serial, Ray…, serial, Ray…): each Ray run is
+compared with the serial run of its own round, and the summary gives the median and range of
+those ratios, which a machine whose speed drifts needs more than one run's figure.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import sys
 import tempfile
 import time
@@ -50,10 +55,14 @@ class _Rows:
         return out
 
 
-def bench_system(cfg, seconds: float, actor_counts=(1, 2)) -> dict:
-    """The serial trainer for about ``seconds`` (its episode budget is sized from a short probe),
-    then the Ray service for ``seconds`` with each actor count. The replay limiter's
-    samples-per-insert is replay.samples_per_insert, the ratio the serial trainer obeys too."""
+def bench_system(cfg, seconds: float, actor_counts=(1, 2), repeats: int = 1,
+                 on_run=None) -> dict:
+    """``repeats`` rounds of: the serial trainer for about ``seconds`` (its episode budget is
+    sized once, from a short probe), then the Ray service for ``seconds`` with each actor count,
+    on a local cluster started for the round (none runs beside the serial trainer). The replay
+    limiter's samples-per-insert is replay.samples_per_insert, the ratio the serial trainer obeys
+    too. Each Ray run's ``speedup_vs_serial`` is against its round's serial run; ``on_run`` gets
+    each run's row as it ends."""
     from sagmcs.bench import machine_info
     from sagmcs.train.serial import train_serial, with_episodes
     from services.launcher import start_ray, train_distributed
@@ -61,7 +70,14 @@ def bench_system(cfg, seconds: float, actor_counts=(1, 2)) -> dict:
     T = cfg.env.episode_length
     spi = cfg.replay.samples_per_insert
     cfg = replace(cfg, eval=replace(cfg.eval, interval_updates=10 ** 9))
-    report = {"preset": cfg.preset, **machine_info(), "samples_per_insert": spi, "runs": []}
+    report = {"preset": cfg.preset, **machine_info(), "samples_per_insert": spi,
+              "repeats": repeats, "runs": []}
+
+    def add(run: dict) -> None:
+        report["runs"].append(run)
+        if on_run is not None:
+            on_run(run)
+
     with tempfile.TemporaryDirectory() as tmp:
         E = cfg.services.envs_per_actor
         probe_episodes = max(E, cfg.replay.min_size // T + 2 * E)
@@ -69,26 +85,48 @@ def bench_system(cfg, seconds: float, actor_counts=(1, 2)) -> dict:
         train_serial(with_episodes(cfg, probe_episodes), Path(tmp) / "probe", on_progress=probe)
         per_episode = T / max(probe.rows[-1][1]["env_steps_per_s"], 1e-6)
         episodes = max(probe_episodes, int(seconds / per_episode) // E * E)
-        start, rows = time.monotonic(), _Rows()
-        train_serial(with_episodes(cfg, episodes), Path(tmp) / "serial", on_progress=rows)
-        report["runs"].append({"mode": "serial", **rows.rates(time.monotonic() - start)})
-        started = start_ray()
-        try:
-            for n in actor_counts:
-                start, rows = time.monotonic(), _Rows()
-                layout = replace(cfg.services, num_actors=n, num_shards=min(n, 2))
-                train_distributed(replace(cfg, services=layout), Path(tmp) / f"ray{n}",
-                                  duration=seconds, on_progress=rows)
-                report["runs"].append({"mode": f"ray, {n} actor{'s' if n > 1 else ''}", "actors": n,
-                                       **rows.rates(time.monotonic() - start)})
-        finally:
-            if started:
-                import ray
-                ray.shutdown()
-    serial = report["runs"][0]["env_steps_per_s"]
-    for run in report["runs"]:
-        run["speedup_vs_serial"] = run["env_steps_per_s"] / serial
+        for repeat in range(1, repeats + 1):
+            start, rows = time.monotonic(), _Rows()
+            train_serial(with_episodes(cfg, episodes), Path(tmp) / f"serial{repeat}",
+                         on_progress=rows)
+            serial = {"mode": "serial", "repeat": repeat, **rows.rates(time.monotonic() - start),
+                      "speedup_vs_serial": 1.0}
+            add(serial)
+            started = start_ray()
+            try:
+                for n in actor_counts:
+                    start, rows = time.monotonic(), _Rows()
+                    layout = replace(cfg.services, num_actors=n, num_shards=min(n, 2))
+                    train_distributed(replace(cfg, services=layout), Path(tmp) / f"ray{n}-{repeat}",
+                                      duration=seconds, on_progress=rows)
+                    run = {"mode": f"ray, {n} actor{'s' if n > 1 else ''}", "actors": n,
+                           "repeat": repeat, **rows.rates(time.monotonic() - start)}
+                    run["speedup_vs_serial"] = run["env_steps_per_s"] / serial["env_steps_per_s"]
+                    run["updates_vs_serial"] = run["updates_per_s"] / max(serial["updates_per_s"], 1e-9)
+                    add(run)
+            finally:
+                if started:
+                    import ray
+                    ray.shutdown()
+    report["summary"] = summarize(report["runs"])
     return report
+
+
+def summarize(runs: list[dict]) -> list[dict]:
+    """Per mode, in order of first appearance: the median env steps/s and updates/s over its
+    runs, and the median, lowest and highest ratio to the serial run of the same round."""
+    out = []
+    for mode in dict.fromkeys(r["mode"] for r in runs):
+        mine = [r for r in runs if r["mode"] == mode]
+        ratios = [r["speedup_vs_serial"] for r in mine]
+        out.append({"mode": mode, "runs": len(mine),
+                    "env_steps_per_s": statistics.median(r["env_steps_per_s"] for r in mine),
+                    "updates_per_s": statistics.median(r["updates_per_s"] for r in mine),
+                    "speedup_vs_serial": statistics.median(ratios),
+                    "speedup_min": min(ratios), "speedup_max": max(ratios),
+                    "updates_vs_serial": statistics.median(r.get("updates_vs_serial", 1.0)
+                                                           for r in mine)})
+    return out
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -98,6 +136,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="wall-clock per configuration")
     p.add_argument("--actors", type=positive_int, nargs="+", default=[1, 2], metavar="N",
                    help="rollout-actor counts to run (default: 1 2)")
+    p.add_argument("--repeats", type=positive_int, default=1, metavar="N",
+                   help="rounds of all modes, alternated (default 1); the summary gives the median "
+                        "and range of each Ray run's ratio to its round's serial run")
     p.add_argument("--json", action="store_true")
 
 
@@ -113,7 +154,11 @@ def run(args) -> int:
     from sagmcs.config import ConfigError
 
     try:
-        report = bench_system(config_from_args(args), args.seconds, tuple(args.actors))
+        report = bench_system(config_from_args(args), args.seconds, tuple(args.actors),
+                              args.repeats, on_run=lambda r: print(
+                                  f"round {r['repeat']}/{args.repeats}: {r['mode']}: "
+                                  f"{r['env_steps_per_s']:,.0f} env steps/s, "
+                                  f"{r['updates_per_s']:.1f} updates/s", file=sys.stderr))
     except (ConfigError, ValueError) as exc:
         print(f"sagmcs bench system: error: {exc}", file=sys.stderr)
         return 2
@@ -133,10 +178,21 @@ def print_table(report: dict) -> None:
             return "–"
         return f"{r['learner_ms_per_update']:.0f} ({r['learner_busy']:.0%})"
 
+    rounds = report.get("repeats", 1) > 1
     print_rows(f"system benchmark, preset {report['preset']}, samples per insert "
                f"{report['samples_per_insert']:.2f} (commit {report['commit']})",
-               ("mode", "env steps/s", "updates/s", "× serial env steps/s",
-                "learner ms/update (busy)", "seconds"),
-               ((r["mode"], f"{r['env_steps_per_s']:,.0f}", f"{r['updates_per_s']:.1f}",
+               (*(("round",) if rounds else ()), "mode", "env steps/s", "updates/s",
+                "× serial env steps/s", "learner ms/update (busy)", "seconds"),
+               ((*((str(r["repeat"]),) if rounds else ()), r["mode"],
+                 f"{r['env_steps_per_s']:,.0f}", f"{r['updates_per_s']:.1f}",
                  f"{r['speedup_vs_serial']:.2f}", learner(r), f"{r['seconds']:.0f}")
                 for r in report["runs"]))
+    if rounds:
+        print_rows(f"median of {report['repeats']} rounds (each Ray run against its round's "
+                   "serial run)",
+                   ("mode", "env steps/s", "updates/s", "× serial env steps/s (min–max)",
+                    "× serial updates/s"),
+                   ((r["mode"], f"{r['env_steps_per_s']:,.0f}", f"{r['updates_per_s']:.1f}",
+                     f"{r['speedup_vs_serial']:.2f} ({r['speedup_min']:.2f}–{r['speedup_max']:.2f})",
+                     f"{r['updates_vs_serial']:.2f}")
+                    for r in report["summary"]))

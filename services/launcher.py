@@ -29,6 +29,7 @@ from sagmcs.train.loop import Counters, TrainingLoop
 from sagmcs.train.rundir import RunDir
 from sagmcs.train.serial import with_episodes
 from services.driver import DistributedResult, Driver, Service
+from services.placement import CorePlan, learner_threads, plan_cores, rest_pinned
 from services.supervision import Component, TrainingFailed
 
 #: Object store cap of a local cluster (DESIGN §4.6).
@@ -120,18 +121,19 @@ def train_distributed(cfg: Config, run_dir: str | Path, *, resume: bool = False,
             from sagmcs.train.checkpoint import load_checkpoint
             load_checkpoint(run.latest_checkpoint(), expect=cfg)
         started_ray = start_ray(address)
-        service = build_service(cfg, run, resume)
-        with _endpoints(service, run, endpoints, cfg.services.bind_host) as (exporter, ports):
-            counters = Counters()
-            stored = ray.get(service.learner.handle.resumed_counters.remote()) if resume else {}
-            if stored:
-                counters = Counters(**{k: int(stored.get(k, 0)) for k in vars(counters)})
-            loop = TrainingLoop(cfg, run, counters, on_progress, duration,
-                                tensorboard)
-            driving = True
-            driver = Driver(cfg, run, service, loop, max(1, round(cfg.updates_per_episode)),
-                            exporter, lambda: ports)
-            return driver.run()
+        plan = plan_cores(cfg)
+        with rest_pinned(plan):
+            service = build_service(cfg, run, resume, plan)
+            with _endpoints(service, run, endpoints, cfg.services.bind_host) as (exporter, ports):
+                counters = Counters()
+                stored = ray.get(service.learner.handle.resumed_counters.remote()) if resume else {}
+                if stored:
+                    counters = Counters(**{k: int(stored.get(k, 0)) for k in vars(counters)})
+                loop = TrainingLoop(cfg, run, counters, on_progress, duration, tensorboard)
+                driving = True
+                driver = Driver(cfg, run, service, loop, max(1, round(cfg.updates_per_episode)),
+                                exporter, lambda: ports)
+                return driver.run()
     except BaseException:
         if not (resume or driving):
             run.discard()     # a new run that failed to start: the same command can run again
@@ -153,14 +155,14 @@ def _check_arguments(cfg: Config, duration: float | None, endpoints: Endpoints) 
             raise ValueError(f"{name}: expected a port in [0, 65535], got {value}")
 
 
-def build_service(cfg: Config, run: RunDir, resume: bool) -> Service:
+def build_service(cfg: Config, run: RunDir, resume: bool, plan: CorePlan | None = None) -> Service:
     """The weights store, ``services.num_shards`` replay shards, the learner,
     ``services.num_actors`` rollout actors and the evaluator, each a supervised
-    :class:`Component`; waits until every one answers."""
+    :class:`Component` pinned to its cores of ``plan`` (None: not pinned); waits until every one
+    answers."""
     from sagmcs.models import build_model
     from services.evaluator import EvaluatorActor
     from services.learner import LearnerActor, batches_per_call
-    from services.placement import learner_threads, plan_cores
     from services.replay_shard import ReplayShard, shard_capacity
     from services.rollout import RolloutActor, WeightsStore
 
@@ -172,7 +174,6 @@ def build_service(cfg: Config, run: RunDir, resume: bool) -> Service:
     min_size = max(-(-cfg.replay.min_size // S), per_call + 1)
     error_buffer = max(spi * max(cfg.services.envs_per_actor * cfg.env.episode_length,
                                  ln.batch_size) * 2.0, 2.0 * per_call)
-    plan = plan_cores(cfg)
     mine, others = (plan.learner, plan.others) if plan else (None, None)
     threads = learner_threads(cfg, plan)
     store = WeightsStore.remote()

@@ -12,15 +12,23 @@ def test_bench_system_smoke():
     proc = subprocess.run([sys.executable, "-m", "services.cli", "bench", "system", "--preset",
                            "tiny", "--seconds", "4", "--set", "env.episode_length=10",
                            "--set", "replay.min_size=20", "--set", "learning.batch_size=8",
-                           "--json"], capture_output=True, text=True, timeout=300)
+                           "--actors", "2", "--repeats", "2", "--json"],
+                          capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     report = json.loads(proc.stdout)
-    modes = [r["mode"] for r in report["runs"]]
-    assert modes == ["serial", "ray, 1 actor", "ray, 2 actors"]
+    modes = [(r["repeat"], r["mode"]) for r in report["runs"]]
+    assert modes == [(1, "serial"), (1, "ray, 2 actors"), (2, "serial"), (2, "ray, 2 actors")]
     assert all(r["env_steps"] > 0 and r["env_steps_per_s"] > 0 for r in report["runs"])
+    assert "round 2/2: ray, 2 actors:" in proc.stderr        # progress, one line per run
+    serial, ray = report["summary"]
+    assert (serial["mode"], serial["runs"], ray["mode"], ray["runs"]) == \
+        ("serial", 2, "ray, 2 actors", 2)
+    for repeat in (1, 2):      # each Ray run against the serial run of its own round
+        s, r = (x for x in report["runs"] if x["repeat"] == repeat)
+        assert r["speedup_vs_serial"] == r["env_steps_per_s"] / s["env_steps_per_s"]
     assert report["samples_per_insert"] == 6.4          # tiny's replay.samples_per_insert
-    for r in report["runs"][1:]:
-        if r["window_s"] > 0:      # the Ray learner's timing is reported (None: no update then)
+    for r in report["runs"]:
+        if r["mode"] != "serial" and r["window_s"] > 0:      # the Ray learner's timing is reported (None: no update then)
             assert "learner_ms_per_update" in r and r["learner_busy"] >= 0
             assert r["learner_ms_per_update"] is None or r["learner_ms_per_update"] > 0
 
@@ -29,6 +37,29 @@ def test_bench_system_bad_actor_count_exit_2():
     proc = subprocess.run([sys.executable, "-m", "services.cli", "bench", "system", "--actors",
                            "0"], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "--actors" in proc.stderr
+
+
+def test_bench_system_bad_repeats_exit_2():
+    proc = subprocess.run([sys.executable, "-m", "services.cli", "bench", "system", "--repeats",
+                           "0"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "--repeats" in proc.stderr
+
+
+def test_summary_takes_medians_and_the_range_of_the_ratios():
+    from services.bench_system import summarize
+    runs = [{"mode": "serial", "repeat": i, "env_steps_per_s": e, "updates_per_s": e / 10,
+             "speedup_vs_serial": 1.0} for i, e in ((1, 200.0), (2, 180.0), (3, 190.0))]
+    runs += [{"mode": "ray, 2 actors", "repeat": i, "env_steps_per_s": e, "updates_per_s": u,
+              "speedup_vs_serial": x, "updates_vs_serial": y}
+             for i, e, u, x, y in ((1, 210.0, 20.0, 1.05, 1.0), (2, 171.0, 17.0, 0.95, 0.94),
+                                   (3, 228.0, 21.0, 1.2, 1.1))]
+    serial, ray = summarize(runs)
+    assert serial == {"mode": "serial", "runs": 3, "env_steps_per_s": 190.0, "updates_per_s": 19.0,
+                      "speedup_vs_serial": 1.0, "speedup_min": 1.0, "speedup_max": 1.0,
+                      "updates_vs_serial": 1.0}
+    assert (ray["env_steps_per_s"], ray["updates_per_s"], ray["speedup_vs_serial"],
+            ray["speedup_min"], ray["speedup_max"], ray["updates_vs_serial"]) == \
+        (210.0, 20.0, 1.05, 0.95, 1.2, 1.0)
 
 
 def test_bench_system_bad_seconds_exit_2():
@@ -51,3 +82,29 @@ def test_table_has_a_row_per_mode_with_speedup_and_learner_timing(capsys):
              if line.startswith("│")]
     assert cells == [["serial", "140", "14.0", "1.00", "–", "60"],
                      ["ray, 2 actors", "120", "10.8", "0.86", "87 (95%)", "100"]]
+
+
+def test_rounds_get_a_column_and_a_summary_table(capsys):
+    from services.bench_system import print_table, summarize
+    runs = [{"mode": "serial", "repeat": 1, "env_steps_per_s": 200.0, "updates_per_s": 20.0,
+             "speedup_vs_serial": 1.0, "seconds": 60.0},
+            {"mode": "ray, 2 actors", "repeat": 1, "env_steps_per_s": 210.0, "updates_per_s": 19.0,
+             "speedup_vs_serial": 1.05, "updates_vs_serial": 0.95, "seconds": 90.0,
+             "learner_ms_per_update": 45.2, "learner_busy": 0.9},
+            {"mode": "serial", "repeat": 2, "env_steps_per_s": 180.0, "updates_per_s": 18.0,
+             "speedup_vs_serial": 1.0, "seconds": 60.0},
+            {"mode": "ray, 2 actors", "repeat": 2, "env_steps_per_s": 198.0, "updates_per_s": 18.8,
+             "speedup_vs_serial": 1.09, "updates_vs_serial": 1.05, "seconds": 90.0,
+             "learner_ms_per_update": 44.0, "learner_busy": 0.91}]
+    print_table({"preset": "small", "samples_per_insert": 6.4, "commit": "abc1234", "repeats": 2,
+                 "runs": runs, "summary": summarize(runs)})
+    out = capsys.readouterr().out
+    cells = [[c.strip() for c in line.split("│")[1:-1]] for line in out.splitlines()
+             if line.startswith("│")]
+    assert cells[:4] == [["1", "serial", "200", "20.0", "1.00", "–", "60"],
+                         ["1", "ray, 2 actors", "210", "19.0", "1.05", "45 (90%)", "90"],
+                         ["2", "serial", "180", "18.0", "1.00", "–", "60"],
+                         ["2", "ray, 2 actors", "198", "18.8", "1.09", "44 (91%)", "90"]]
+    assert "median of 2 rounds" in out
+    assert cells[4:] == [["serial", "190", "19.0", "1.00 (1.00–1.00)", "1.00"],
+                         ["ray, 2 actors", "204", "18.9", "1.07 (1.05–1.09)", "1.00"]]
