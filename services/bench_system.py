@@ -114,7 +114,9 @@ def bench_system(cfg, seconds: float, actor_counts=(1, 2), repeats: int = 1,
 
 def summarize(runs: list[dict]) -> list[dict]:
     """Per mode, in order of first appearance: the median env steps/s and updates/s over its
-    runs, and the median, lowest and highest ratio to the serial run of the same round."""
+    runs, the median, lowest and highest ratio to the serial run of the same round and, from two
+    rounds up, the geometric mean of those ratios with its 95 % confidence interval (Student's t
+    on their logarithms: rounds are paired, so a machine's drift between rounds cancels)."""
     out = []
     for mode in dict.fromkeys(r["mode"] for r in runs):
         mine = [r for r in runs if r["mode"] == mode]
@@ -125,8 +127,23 @@ def summarize(runs: list[dict]) -> list[dict]:
                     "speedup_vs_serial": statistics.median(ratios),
                     "speedup_min": min(ratios), "speedup_max": max(ratios),
                     "updates_vs_serial": statistics.median(r.get("updates_vs_serial", 1.0)
-                                                           for r in mine)})
+                                                           for r in mine),
+                    **ratio_interval(ratios)})
     return out
+
+
+def ratio_interval(ratios: list[float]) -> dict[str, float]:
+    """The geometric mean of ``ratios`` and its 95 % t-interval (none for a single ratio)."""
+    import math
+
+    from scipy import stats
+    if len(ratios) < 2:
+        return {}
+    logs = [math.log(x) for x in ratios]
+    mean, spread = statistics.fmean(logs), statistics.stdev(logs) / math.sqrt(len(logs))
+    half = stats.t.ppf(0.975, len(logs) - 1) * spread
+    return {"speedup_geomean": math.exp(mean), "speedup_ci95": [math.exp(mean - half),
+                                                                 math.exp(mean + half)]}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -191,8 +208,15 @@ def print_table(report: dict) -> None:
         print_rows(f"median of {report['repeats']} rounds (each Ray run against its round's "
                    "serial run)",
                    ("mode", "env steps/s", "updates/s", "× serial env steps/s (min–max)",
-                    "× serial updates/s"),
+                    "geometric mean (95 % CI)", "× serial updates/s"),
                    ((r["mode"], f"{r['env_steps_per_s']:,.0f}", f"{r['updates_per_s']:.1f}",
                      f"{r['speedup_vs_serial']:.2f} ({r['speedup_min']:.2f}–{r['speedup_max']:.2f})",
-                     f"{r['updates_vs_serial']:.2f}")
+                     _interval(r), f"{r['updates_vs_serial']:.2f}")
                     for r in report["summary"]))
+
+
+def _interval(row: dict) -> str:
+    if "speedup_ci95" not in row or row["mode"] == "serial":
+        return "–"
+    lo, hi = row["speedup_ci95"]
+    return f"{row['speedup_geomean']:.2f} ({lo:.2f}–{hi:.2f})"

@@ -2,7 +2,7 @@
 replay shards in parallel (one call per shard, the rows split across them), ``services.sample_batches``
 batches per call (one large transfer, trained on in turn), prefetches the next such chunk while it
 trains, publishes weights every K updates (one ``ray.put`` per version, the ref handed to the
-:class:`~services.rollout.WeightsStore`), and writes checkpoints in the serial trainer's format
+:class:`~services.rollout.WeightsStore` without waiting for its answer), and writes checkpoints in the serial trainer's format
 (``sagmcs.train.checkpoint``), counters included.
 
 The weights version is the number of updates the weights have seen, as in the serial trainer.
@@ -115,6 +115,7 @@ class LearnerActor:
         self.targets = TargetPrefetch(self.learner, helper_cpus) \
             if helper_cpus and cfg.services.prefetch_targets and hasattr(self.learner, "target_values") \
             else None
+        self.pending = None           # (the store's set call, its version) not yet answered
         self.publish()
 
     # ------------------------------------------------------------------ plumbing
@@ -130,18 +131,33 @@ class LearnerActor:
         self.next = None
 
     def publish(self) -> int:
-        """One ``ray.put`` of the current policy weights, handed to the store (ref in a list)."""
-        if self.version == self.updates:
-            return self.version
+        """The current policy weights handed to the store; returns the version the store has once
+        it answers (the previous one when it is restarting: published again next time)."""
+        self._offer()
+        self._settle(timeout=30)
+        return self.version
+
+    def _offer(self) -> None:
+        """One ``ray.put`` of the current weights and the store's ``set`` call, without waiting
+        for its answer (checked at the next offer, long done by then): training goes on."""
+        if self.version == self.updates or (self.pending and self.pending[1] == self.updates):
+            return
+        self._settle(timeout=30)
         # (a put made while the store was down is simply dropped: one put per published version)
         ref = ray.put(self.learner.policy_weights())
+        self.pending = (self.store.set.remote([ref], self.updates, self.learner.temperature),
+                        self.updates)
+
+    def _settle(self, timeout: float) -> None:
+        """Waits up to ``timeout`` s for the last offer's answer; the store then has its version."""
+        if self.pending is None:
+            return
+        (call, version), self.pending = self.pending, None
         try:
-            ray.get(self.store.set.remote([ref], self.updates, self.learner.temperature),
-                    timeout=30)
+            ray.get(call, timeout=timeout)
         except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError):
-            return self.version      # the store is restarting: publish again next time
-        self.version = self.updates
-        return self.version
+            return      # the store is restarting: publish again next time
+        self.version = version
 
     def _issue(self, total: int, exclude=()) -> list[tuple[int, int, Any]]:
         now = time.monotonic()
@@ -222,7 +238,9 @@ class LearnerActor:
             if len(lags) < 256:
                 lags.extend((self.version - np.asarray(batch["weights_version"])).clip(0)[:8].tolist())
             if self.updates % self.publish_every == 0:
-                self.publish()
+                self._offer()
+        if self.pending is not None and ray.wait([self.pending[0]], timeout=0)[0]:
+            self._settle(timeout=0)
         return {"pid": os.getpid(), "done": done, "updates": self.updates,
                 "weights_version": self.version, "stats": dict(self.stats),
                 "alpha": self.learner.temperature, "policy_lag": lags,
@@ -233,6 +251,7 @@ class LearnerActor:
         """Writes ``checkpoints/<name>``; returns the counters written (the learner's own updates
         and weights version with the driver's episodes, env steps and evaluations)."""
         import torch
+        self._settle(timeout=30)
         counters = {**counters, "updates": self.updates, "weights_version": self.version}
         ckpt.save_checkpoint(self.checkpoints / name, self.cfg, self.learner.state_dict(),
                              counters, {"numpy": self.rng.bit_generator.state,

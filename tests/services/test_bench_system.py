@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 
@@ -56,7 +57,13 @@ def test_summary_takes_medians_and_the_range_of_the_ratios():
     serial, ray = summarize(runs)
     assert serial == {"mode": "serial", "runs": 3, "env_steps_per_s": 190.0, "updates_per_s": 19.0,
                       "speedup_vs_serial": 1.0, "speedup_min": 1.0, "speedup_max": 1.0,
-                      "updates_vs_serial": 1.0}
+                      "updates_vs_serial": 1.0, "speedup_geomean": 1.0, "speedup_ci95": [1.0, 1.0]}
+    # geometric mean (1.05 · 0.95 · 1.2)^(1/3); t(0.975, 2) = 4.303 on the logs' standard error
+    logs = np.log([1.05, 0.95, 1.2])
+    half = 4.302653 * logs.std(ddof=1) / np.sqrt(3)
+    assert ray["speedup_geomean"] == pytest.approx(np.exp(logs.mean()))
+    assert ray["speedup_ci95"] == pytest.approx([np.exp(logs.mean() - half),
+                                                 np.exp(logs.mean() + half)], rel=1e-6)
     assert (ray["env_steps_per_s"], ray["updates_per_s"], ray["speedup_vs_serial"],
             ray["speedup_min"], ray["speedup_max"], ray["updates_vs_serial"]) == \
         (210.0, 20.0, 1.05, 0.95, 1.2, 1.0)
@@ -106,5 +113,6 @@ def test_rounds_get_a_column_and_a_summary_table(capsys):
                          ["2", "serial", "180", "18.0", "1.00", "–", "60"],
                          ["2", "ray, 2 actors", "198", "18.8", "1.09", "44 (91%)", "90"]]
     assert "median of 2 rounds" in out
-    assert cells[4:] == [["serial", "190", "19.0", "1.00 (1.00–1.00)", "1.00"],
-                         ["ray, 2 actors", "204", "18.9", "1.07 (1.05–1.09)", "1.00"]]
+    assert cells[4:] == [["serial", "190", "19.0", "1.00 (1.00–1.00)", "–", "1.00"],
+                         ["ray, 2 actors", "204", "18.9", "1.07 (1.05–1.09)", "1.07 (0.84–1.36)",
+                          "1.00"]]

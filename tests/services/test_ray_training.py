@@ -9,6 +9,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 import urllib.request
 
@@ -359,6 +360,46 @@ def test_the_learner_trains_on_a_chunk_of_batches_per_sample_call(cluster, tmp_p
     finally:
         for handle in (learner, store, shard):
             ray.kill(handle)
+
+@ray.remote(max_concurrency=4)
+class GatedStore:
+    """A weights store that holds every hand-over after the first until released."""
+
+    def __init__(self):
+        self.gate, self.versions = threading.Event(), []
+
+    def set(self, ref_list, version, alpha):
+        if self.versions:
+            self.gate.wait(60)
+        self.versions.append(version)
+
+    def release(self):
+        self.gate.set()
+
+    def seen(self):
+        return list(self.versions)
+
+
+def test_the_learner_trains_on_while_the_store_takes_its_weights(cluster, tmp_path):
+    from services.learner import LearnerActor
+    cfg = quick_cfg("services.num_shards=1", "services.sample_batches=1")
+    episodes, hidden = _episodes(cfg)
+    shard = ReplayShard.remote(cfg, 0, 400, hidden, 9, 100.0, 1e6)
+    store = GatedStore.remote()
+    learner = LearnerActor.remote(cfg, str(tmp_path), store, [shard], publish_every=2)
+    try:
+        assert ray.get(shard.insert.remote(episodes, 1.0)) is True
+        out = ray.get(learner.train.remote(3, 60.0), timeout=60)
+        # the weights of update 2 were offered and not yet taken: training went on past them
+        assert out["done"] == 3 and out["weights_version"] == 0
+        assert ray.get(store.seen.remote()) == [0]
+        ray.get(store.release.remote())
+        assert ray.get(learner.publish.remote(), timeout=60) == 3
+        assert ray.get(store.seen.remote()) == [0, 2, 3]
+    finally:
+        for handle in (learner, store, shard):
+            ray.kill(handle)
+
 
 def test_serial_and_distributed_runs_write_the_same_files(first_run, tmp_path):
     """The same config trained serially and on Ray: the same run-directory layout, the same kinds
