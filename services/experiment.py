@@ -38,8 +38,11 @@ def run_trial(cfg, path: str, resume: bool, threads: int) -> dict[str, Any]:
     except ValueError:
         pass                          # not the worker's main thread: cancel cannot reach it
     torch.set_num_threads(max(1, int(threads)))
+    from sagmcs.train.rundir import RunDir
     from sagmcs.train.serial import train_serial
     with trial_lock(path):
+        if not resume:        # stopped before it wrote anything (a cancel during its set-up):
+            RunDir(path).discard()                                   # it starts over
         result = train_serial(cfg, path, resume=resume, tensorboard=True)
     return {"counters": vars(result.counters), "interrupted": result.interrupted,
             "final": result.final, "pid": os.getpid()}

@@ -186,7 +186,8 @@ def build_service(cfg: Config, run: RunDir, resume: bool, plan: CorePlan | None 
         cfg, str(run.path), store, [s.handle for s in shards],
         max(1, round(cfg.updates_per_episode)),
         resume or run.latest_checkpoint() is not None,     # a re-created learner resumes
-        version_floor=floor[0], threads=threads, helper_cpus=others), mine)
+        version_floor=floor[0], threads=threads, helper_cpus=others,
+        shard_targets=cfg.services.shard_targets and gpus == 0), mine)
     actors = [Component(f"rollout-{i}", lambda i=i: RolloutActor.remote(cfg, i), others)
               for i in range(cfg.services.num_actors)]
     service = Service(store, shards, learner, actors,

@@ -20,6 +20,7 @@ import numpy as np
 import ray
 
 from sagmcs.learning.learner import make_learner
+from sagmcs.learning.targets import given_target_values, strip_target_values
 from sagmcs.replay import concat_batches, full_obs_bytes_per_step, split_batch
 from sagmcs.train import checkpoint as ckpt
 from services.faults import FaultPoint
@@ -62,11 +63,13 @@ class TargetPrefetch:
         self.ahead: tuple[dict, Any] | None = None        # (batch, future of its target values)
         self.used = 0                                        # updates that got them ahead
 
-    def update(self, batch: dict[str, Any], following: dict[str, Any] | None) -> dict[str, float]:
-        next_q = None
+    def update(self, batch: dict[str, Any], following: dict[str, Any] | None,
+               next_q=None) -> dict[str, float]:
+        """``learner.update(batch)``; ``following``: the batch after, to compute ahead (None:
+        not needed); ``next_q``: the batch's target values when they came with it."""
         if self.ahead is not None:
             values = self.ahead[1].result()         # never left running beside an update
-            if self.ahead[0] is batch:
+            if self.ahead[0] is batch and next_q is None:
                 next_q = values
                 self.used += 1
         self.ahead = None
@@ -79,7 +82,8 @@ class TargetPrefetch:
 class LearnerActor:
     def __init__(self, cfg, run_dir: str, store, shards: list, publish_every: int = 8,
                  resume: bool = False, sample_timeout: float = 0.5, version_floor: int = 0,
-                 threads: int = 0, helper_cpus: tuple[int, ...] | None = None):
+                 threads: int = 0, helper_cpus: tuple[int, ...] | None = None,
+                 shard_targets: bool = False):
         import torch
         torch.set_num_threads(threads or cfg.services.learner_threads or os.cpu_count() or 1)
         self.cfg = cfg
@@ -117,6 +121,11 @@ class LearnerActor:
             else None
         self.pending = None           # (the store's set call, its version) not yet answered
         self.publish()
+        # the shards compute the target values of what they render (sagmcs.learning.targets)
+        self.shard_targets = bool(shard_targets) and hasattr(self.learner, "target_weights")
+        self.sent_target: int | None = None       # the target version the shards were sent
+        self.from_shards = 0                      # updates that used the shards' values
+        self._send_target(wait=True)
 
     # ------------------------------------------------------------------ plumbing
     def pid(self) -> int:
@@ -129,6 +138,25 @@ class LearnerActor:
         self.shards = list(shards)
         self.skip_until = [0.0] * len(self.shards)
         self.next = None
+        self._send_target(again=True, wait=True)
+
+    def _send_target(self, again: bool = False, wait: bool = False) -> None:
+        """The target network to every shard when it changed since the last send (``again``:
+        even if not, e.g. for a shard that restarted without it). One ``ray.put``; ``wait``: until
+        the shards have it (else a sample call may run first: its argument is ready)."""
+        if not self.shard_targets:
+            return
+        version = self.learner.target_version
+        if version == self.sent_target and not again:
+            return
+        ref = ray.put(self.learner.target_weights())
+        calls = [shard.set_target.remote(ref, version) for shard in self.shards]
+        self.sent_target = version
+        if wait:
+            try:
+                ray.get(calls, timeout=30)
+            except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError):
+                pass            # a shard restarting: its batches come without values meanwhile
 
     def publish(self) -> int:
         """The current policy weights handed to the store; returns the version the store has once
@@ -196,6 +224,9 @@ class LearnerActor:
         if missing:
             self.sample_failures += 1
             return None
+        if self.shard_targets and not all("target_q" in p for p in parts):
+            parts = [strip_target_values(p) for p in parts]     # a shard without the target:
+            self._send_target(again=True)                        # restarted, send it again
         return concat_batches(parts)
 
     def _next_batch(self, batch_size: int) -> dict[str, Any] | None:
@@ -228,11 +259,18 @@ class LearnerActor:
             if batch is None:
                 break
             computed = time.monotonic()
+            given = self._given(batch)
+            self.from_shards += given is not None
             if self.targets is not None:
-                self.stats = self.targets.update(batch, self.ready[0] if self.ready else None)
+                following = self.ready[0] if self.ready else None
+                if following is not None and self._given(following) is not None \
+                        and self.learner.target_kept_by_next_update():
+                    following = None             # its values come with it: nothing to compute
+                self.stats = self.targets.update(batch, following, next_q=given)
             else:
-                self.stats = self.learner.update(batch)
+                self.stats = self.learner.update(batch, next_q=given)
             self.update_seconds += time.monotonic() - computed
+            self._send_target()
             self.updates += 1
             done += 1
             if len(lags) < 256:
@@ -245,7 +283,15 @@ class LearnerActor:
                 "weights_version": self.version, "stats": dict(self.stats),
                 "alpha": self.learner.temperature, "policy_lag": lags,
                 "sample_failures": self.sample_failures, "seconds": time.monotonic() - started,
-                "wait_seconds": self.wait_seconds, "update_seconds": self.update_seconds}
+                "wait_seconds": self.wait_seconds, "update_seconds": self.update_seconds,
+                "targets_from_shards": self.from_shards,
+                "targets_ahead": self.targets.used if self.targets is not None else 0}
+
+    def _given(self, batch: dict[str, Any]):
+        """The batch's target values from the shards, if of the learner's current target."""
+        if not self.shard_targets:
+            return None
+        return given_target_values(batch, self.learner.target_version)
 
     def checkpoint(self, counters: dict[str, int], name: str = "latest.pt") -> dict[str, int]:
         """Writes ``checkpoints/<name>``; returns the counters written (the learner's own updates

@@ -3,6 +3,9 @@ rate limiter (:class:`sagmcs.replay.RateLimiter`, DESIGN §4.1) that inserts and
 
 - every wait is bounded by a timeout: the call then returns ``None`` (sample) or ``False`` (insert)
   and the caller retries later, so nothing deadlocks on a small machine.
+- once the learner has sent its target network (``set_target``, at each target copy), every
+  sampled batch also carries that network's values of its next observations
+  (:class:`sagmcs.learning.targets.TargetNetwork`), computed here instead of in the learner.
 
 The actor is an asyncio actor: a waiting insert never blocks a sample (or ``stats()``) and vice
 versa. Sampling itself (rendering observations) runs in the event loop, one call at a time.
@@ -55,6 +58,7 @@ class ReplayShard:
         self.episodes = 0
         self.started = time.time()
         self.fault = FaultPoint("shard")
+        self.targets = None             # a TargetNetwork once the learner has sent one
 
     def _condition(self) -> asyncio.Condition:
         if self.cond is None:
@@ -96,7 +100,16 @@ class ReplayShard:
             self.limiter.sampled += int(batch_size)
             self.samples += 1
             cond.notify_all()
-        return batch
+        return batch if self.targets is None else self.targets.annotate(batch)
+
+    async def set_target(self, weights: dict, version: int) -> None:
+        """The learner's target network (weights and version) for the batches sampled next."""
+        if self.targets is None:
+            from sagmcs.learning.allocator import keep_freed_memory
+            from sagmcs.learning.targets import TargetNetwork
+            keep_freed_memory()         # a forward pass a call: keep its blocks, as the learner does
+            self.targets = TargetNetwork(self.cfg)
+        self.targets.load(weights, version)
 
     async def stats(self) -> dict[str, Any]:
         self.fault.tick()

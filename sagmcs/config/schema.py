@@ -298,6 +298,10 @@ class ServicesConfig:
     prefetch_targets: bool = True
     """With pinned cores, the learner computes the next batch's target-network values on a thread
     on the other components' cores while it updates (the same values; not across a target copy)."""
+    shard_targets: bool = True
+    """Replay shards compute the target network's values of the batches they render, from the
+    target weights a CPU learner sends them at each copy; its update skips that forward pass.
+    Values of an older target are never used (the learner computes those)."""
     metrics_port: int = 9100
     """Prometheus endpoint port."""
     grpc_port: int = 50051

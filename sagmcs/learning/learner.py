@@ -122,6 +122,14 @@ def _autocast(precision: str, device: torch.device):
     return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16")
 
 
+def target_q(model, batch: dict[str, Any], precision: str, device: torch.device) -> torch.Tensor:
+    """``model``'s Q(s', ·) of the batch's next observations (float32), without gradients."""
+    next_inp, next_hidden = _inputs(batch, "next_", device)
+    with torch.no_grad(), _autocast(precision, device):
+        next_q, _ = model(next_inp, next_hidden)
+    return next_q.float()
+
+
 class QLearner(Learner):
     """Soft-Q (ms-SDRGN and its ablations) or max-Q (DQN, DGN, -Soft) learning on joint
     transitions: every UAV of a sampled env step is one term of the loss."""
@@ -144,10 +152,16 @@ class QLearner(Learner):
         """The target network's Q(s', ·) of ``batch`` (float32), what :meth:`update` bootstraps
         from: computed ahead (e.g. on another thread while an update runs) it gives the same
         update, as long as no target copy falls in between (:meth:`target_kept_by_next_update`)."""
-        next_inp, next_hidden = _inputs(batch, "next_", self.device)
-        with torch.no_grad(), _autocast(self.precision, self.device):
-            next_q, _ = self.target(next_inp, next_hidden)
-        return next_q.float()
+        return target_q(self.target, batch, self.precision, self.device)
+
+    @property
+    def target_version(self) -> int:
+        """How many times the target network has been copied from the online one."""
+        return self.updates // self.cfg.learning.target_update_interval
+
+    def target_weights(self) -> dict[str, torch.Tensor]:
+        """A CPU copy of the target network's weights (for :class:`~sagmcs.learning.targets.TargetNetwork`)."""
+        return {k: v.detach().to("cpu", copy=True) for k, v in self.target.state_dict().items()}
 
     def target_kept_by_next_update(self) -> bool:
         """Whether the next :meth:`update` leaves the target network as it is (no copy after it)."""
@@ -165,7 +179,7 @@ class QLearner(Learner):
             if next_q is None:
                 with torch.no_grad():
                     next_q, _ = self.target(next_inp, next_hidden)
-        q, next_q = q.float(), next_q.float()
+        q, next_q = q.float(), next_q.to(self.device).float()
         with torch.no_grad():
             alpha = self.alpha.detach()
             gamma = _discount(batch, ln.gamma, self.device)

@@ -102,3 +102,17 @@ def test_grid_runs_is_interrupted_resumes_and_reports(tmp_path):
     assert table[1]["metrics"]["cfe"]["mean"] == pytest.approx(rows[1]["metrics"]["cfe"]["mean"])
     assert table[1]["metrics"]["cfe"]["p_vs_first"] == pytest.approx(
         rows[1]["metrics"]["cfe"]["p_vs_first"], nan_ok=True)
+
+
+def test_a_trial_stopped_before_it_wrote_anything_starts_over(tmp_path):
+    """A cancel that lands while a trial sets up leaves its config.json and nothing else; the
+    trial's status is then "new", and running it again trains it from the start."""
+    from sagmcs.config import load_config
+    from sagmcs.train.rundir import RunDir
+    from services.experiment import run_trial
+    cfg = load_config("tiny", [*SETS[1:], "learning.episodes=4"])
+    path = tmp_path / "trial"
+    RunDir(path).prepare(cfg, resume=False)            # as far as the cancelled set-up got
+    out = run_trial._function(cfg, str(path), False, 1)
+    assert out["counters"]["episodes"] == 4 and not out["interrupted"]
+    assert RunDir(path).latest_checkpoint() is not None

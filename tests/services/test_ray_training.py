@@ -14,6 +14,7 @@ import time
 import urllib.request
 
 import grpc
+import numpy as np
 import pytest
 
 import ray  # noqa: E402
@@ -360,6 +361,33 @@ def test_the_learner_trains_on_a_chunk_of_batches_per_sample_call(cluster, tmp_p
     finally:
         for handle in (learner, store, shard):
             ray.kill(handle)
+
+@pytest.mark.parametrize("interval, least, most", [(1000, 8, 8), (3, 3, 7)])
+def test_the_shards_compute_the_target_values_the_learner_trains_on(cluster, tmp_path, interval,
+                                                                    least, most):
+    from services.learner import LearnerActor
+    from services.rollout import WeightsStore
+    cfg = quick_cfg("services.sample_batches=4", "services.num_shards=1",
+                    f"learning.target_update_interval={interval}")
+    episodes, hidden = _episodes(cfg)
+    shard = ReplayShard.remote(cfg, 0, 400, hidden, 33, 100.0, 1e6)
+    store = WeightsStore.remote()
+    learner = LearnerActor.remote(cfg, str(tmp_path), store, [shard], shard_targets=True)
+    try:
+        for _ in range(2):
+            assert ray.get(shard.insert.remote(episodes, 1.0)) is True
+        out = ray.get(learner.train.remote(8, 60.0))
+        assert out["done"] == 8 and out["sample_failures"] == 0
+        # with a target copy every 3 updates, the 4th update's batch (of the first chunk, made
+        # with target 0) is of an older target than the learner's: it computes that one itself
+        assert least <= out["targets_from_shards"] <= most
+        batch = ray.get(shard.sample.remote(4, 1.0))
+        assert (batch["target_version"] == 8 // interval).all()
+        assert batch["target_q"].shape[0] == 4 and np.isfinite(batch["target_q"]).all()
+    finally:
+        for handle in (learner, store, shard):
+            ray.kill(handle)
+
 
 @ray.remote(max_concurrency=4)
 class GatedStore:
