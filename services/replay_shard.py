@@ -59,6 +59,7 @@ class ReplayShard:
         self.started = time.time()
         self.fault = FaultPoint("shard")
         self.targets = None             # a TargetNetwork once the learner has sent one
+        self.torch_thread = None        # the one thread that loads it and computes with it
 
     def _condition(self) -> asyncio.Condition:
         if self.cond is None:
@@ -100,16 +101,28 @@ class ReplayShard:
             self.limiter.sampled += int(batch_size)
             self.samples += 1
             cond.notify_all()
-        return batch if self.targets is None else self.targets.annotate(batch)
+        if self.targets is None:
+            return batch
+        # on the shard's one torch thread, off the event loop (inserts and stats go on meanwhile)
+        # and in call order with the loads, so a batch's version is the weights it was computed with
+        return await asyncio.get_running_loop().run_in_executor(
+            self.torch_thread, self.targets.annotate, batch)
 
     async def set_target(self, weights: dict, version: int) -> None:
         """The learner's target network (weights and version) for the batches sampled next."""
         if self.targets is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            import torch
+
             from sagmcs.learning.allocator import keep_freed_memory
             from sagmcs.learning.targets import TargetNetwork
             keep_freed_memory()         # a forward pass a call: keep its blocks, as the learner does
             self.targets = TargetNetwork(self.cfg)
-        self.targets.load(weights, version)
+            self.torch_thread = ThreadPoolExecutor(1, thread_name_prefix="targets",
+                                                   initializer=torch.set_num_threads, initargs=(1,))
+        await asyncio.get_running_loop().run_in_executor(
+            self.torch_thread, self.targets.load, weights, version)
 
     async def stats(self) -> dict[str, Any]:
         self.fault.tick()
