@@ -52,6 +52,8 @@ class _Rows:
             busy = last["learner_update_s"] - mid["learner_update_s"]
             out["learner_ms_per_update"] = 1e3 * busy / updates if updates > 0 else None
             out["learner_busy"] = busy / window
+            given = last.get("learner_targets_from_shards", 0) - mid.get("learner_targets_from_shards", 0)
+            out["targets_from_shards"] = given / updates if updates > 0 else None
         return out
 
 

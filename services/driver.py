@@ -68,7 +68,8 @@ class Driver:
         self.next_batch = self.counters.episodes // cfg.services.envs_per_actor
         self.replay_size: dict[str, int] = {}
         self.lags: list[float] = []
-        self.learner_time = {"learner_wait_s": 0.0, "learner_update_s": 0.0}
+        self.learner_time = {"learner_wait_s": 0.0, "learner_update_s": 0.0,
+                             "learner_targets_from_shards": 0}
         self.last_stats = time.monotonic()
 
     # ------------------------------------------------------------------ submitting work
@@ -165,7 +166,9 @@ class Driver:
         self.service.version_floor[0] = self.counters.weights_version
         self.lags = (self.lags + list(out["policy_lag"]))[-256:]
         self.learner_time = {"learner_wait_s": out["wait_seconds"],
-                             "learner_update_s": out["update_seconds"]}
+                             "learner_update_s": out["update_seconds"],
+                             # updates whose target values came from the replay shards
+                             "learner_targets_from_shards": out["targets_from_shards"]}
         if self.exporter is not None:
             self.exporter.update_from_training({
                 "updates": self.counters.updates, "policy_lag": out["policy_lag"],

@@ -31,6 +31,7 @@ def test_bench_system_smoke():
     for r in report["runs"]:
         if r["mode"] != "serial" and r["window_s"] > 0:      # the Ray learner's timing is reported (None: no update then)
             assert "learner_ms_per_update" in r and r["learner_busy"] >= 0
+            assert r["targets_from_shards"] is None or 0 <= r["targets_from_shards"] <= 1
             assert r["learner_ms_per_update"] is None or r["learner_ms_per_update"] > 0
 
 

@@ -169,6 +169,9 @@ def test_training_makes_progress(first_run):
     assert c.updates > 0 and c.weights_version == c.updates
     versions = [r["weights_version"] for r in rows if "weights_version" in r]
     assert versions[-1] > versions[0]
+    # the replay shards computed target values the learner trained on (services.shard_targets)
+    given = [r["learner_targets_from_shards"] for r in rows if "learner_targets_from_shards" in r]
+    assert 0 < given[-1] <= c.updates
     assert len(rows) >= 2 and rows[-1]["env_steps"] > rows[0]["env_steps"]
     evals = [json.loads(x) for x in (path / "evaluations.jsonl").read_text().splitlines()]
     assert evals and len(evals) == c.evaluations
