@@ -29,7 +29,7 @@ from sagmcs.train.loop import Counters, TrainingLoop
 from sagmcs.train.rundir import RunDir
 from sagmcs.train.serial import with_episodes
 from services.driver import DistributedResult, Driver, Service
-from services.placement import CorePlan, learner_threads, plan_cores, rest_pinned
+from services.placement import CorePlan, learner_threads, plan_cores
 from services.supervision import Component, TrainingFailed
 
 #: Object store cap of a local cluster (DESIGN §4.6).
@@ -121,19 +121,17 @@ def train_distributed(cfg: Config, run_dir: str | Path, *, resume: bool = False,
             from sagmcs.train.checkpoint import load_checkpoint
             load_checkpoint(run.latest_checkpoint(), expect=cfg)
         started_ray = start_ray(address)
-        plan = plan_cores(cfg)
-        with rest_pinned(plan):
-            service = build_service(cfg, run, resume, plan)
-            with _endpoints(service, run, endpoints, cfg.services.bind_host) as (exporter, ports):
-                counters = Counters()
-                stored = ray.get(service.learner.handle.resumed_counters.remote()) if resume else {}
-                if stored:
-                    counters = Counters(**{k: int(stored.get(k, 0)) for k in vars(counters)})
-                loop = TrainingLoop(cfg, run, counters, on_progress, duration, tensorboard)
-                driving = True
-                driver = Driver(cfg, run, service, loop, max(1, round(cfg.updates_per_episode)),
-                                exporter, lambda: ports)
-                return driver.run()
+        service = build_service(cfg, run, resume, plan_cores(cfg))
+        with _endpoints(service, run, endpoints, cfg.services.bind_host) as (exporter, ports):
+            counters = Counters()
+            stored = ray.get(service.learner.handle.resumed_counters.remote()) if resume else {}
+            if stored:
+                counters = Counters(**{k: int(stored.get(k, 0)) for k in vars(counters)})
+            loop = TrainingLoop(cfg, run, counters, on_progress, duration, tensorboard)
+            driving = True
+            driver = Driver(cfg, run, service, loop, max(1, round(cfg.updates_per_episode)),
+                            exporter, lambda: ports)
+            return driver.run()
     except BaseException:
         if not (resume or driving):
             run.discard()     # a new run that failed to start: the same command can run again

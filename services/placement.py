@@ -6,15 +6,12 @@ actors, shards and evaluator never land on the learner's core and stall its upda
     plan = plan_cores(cfg)                   # None: several nodes, or too few cores to split
     threads = learner_threads(cfg, plan)     # torch threads for the learner
     pin(pid, plan.learner)                   # each component's process, again after a restart
-    with rest_pinned(plan):                  # the driver and the Ray node's own processes too
-        ...
 
 The driver pins the processes by pid (every thread of them; threads started later inherit it).
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
 from dataclasses import dataclass
@@ -82,57 +79,4 @@ def pin(pid: int | None, cpus: tuple[int, ...]) -> bool:
     return moved
 
 
-def descendants(pid: int) -> list[int]:
-    """``pid``'s child processes, theirs, and so on (from ``/proc``; none where it is gone)."""
-    out, todo = [], [pid]
-    while todo:
-        parent = todo.pop()
-        try:
-            tasks = os.listdir(Path("/proc") / str(parent) / "task")
-        except OSError:
-            continue
-        for tid in tasks:
-            try:
-                children = (Path("/proc") / str(parent) / "task" / tid / "children").read_text()
-            except OSError:
-                continue
-            found = [int(c) for c in children.split()]
-            out.extend(found)
-            todo.extend(found)
-    return out
-
-
-def node_processes() -> list[int]:
-    """The pids of the local Ray node this driver started (GCS, raylet, monitors, the raylet's
-    agents and the workers it has started so far); none when it joined a cluster it did not
-    start (Ray keeps them on its private node object)."""
-    try:
-        roots = [info.process.pid for infos in ray._private.worker._global_node.all_processes.values()
-                 for info in infos if info.process is not None]
-    except AttributeError:
-        return []
-    return sorted({p for root in roots for p in (root, *descendants(root))})
-
-
-@contextlib.contextmanager
-def rest_pinned(plan: CorePlan | None):
-    """While the block runs, the driver's process (every thread: the training loop, the metrics
-    and gRPC servers) and the local Ray node's own processes, where this driver started it
-    (:func:`node_processes`), on ``plan.others``: nothing but the learner runs on the learner's
-    cores. Workers the raylet starts meanwhile inherit its cores; components get theirs by
-    :func:`pin`. After the block, the driver and the node's processes get the driver's cores back."""
-    if plan is None or not hasattr(os, "sched_getaffinity"):
-        yield
-        return
-    before = tuple(sorted(os.sched_getaffinity(0)))
-    for pid in (os.getpid(), *node_processes()):
-        pin(pid, plan.others)
-    try:
-        yield
-    finally:
-        for pid in (os.getpid(), *node_processes()):
-            pin(pid, before)
-
-
-__all__ = ["CorePlan", "descendants", "learner_threads", "node_processes", "pin", "plan_cores",
-           "rest_pinned", "split_cores"]
+__all__ = ["CorePlan", "learner_threads", "pin", "plan_cores", "split_cores"]

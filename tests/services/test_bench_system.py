@@ -11,7 +11,7 @@ import pytest
 @pytest.mark.slow
 def test_bench_system_smoke():
     proc = subprocess.run([sys.executable, "-m", "services.cli", "bench", "system", "--preset",
-                           "tiny", "--seconds", "4", "--set", "env.episode_length=10",
+                           "tiny", "--seconds", "2", "--set", "env.episode_length=10",
                            "--set", "replay.min_size=20", "--set", "learning.batch_size=8",
                            "--actors", "2", "--repeats", "2", "--json"],
                           capture_output=True, text=True, timeout=300)

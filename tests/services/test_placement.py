@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -64,46 +63,3 @@ def test_pin_moves_every_thread_of_a_running_process():
     assert not pin(child.pid, (0,))            # gone
     assert not pin(None, (0,))
 
-
-@needs_two_cores
-def test_the_driver_leaves_the_learner_cores_while_the_block_runs_and_gets_its_cores_back():
-    from services.placement import rest_pinned
-    before = os.sched_getaffinity(0)
-    cores = sorted(before)
-    plan = CorePlan(learner=(cores[0],), others=(cores[-1],))
-    seen = {}
-
-    def worker():
-        seen["thread"] = os.sched_getaffinity(0)
-        time.sleep(1)
-
-    with rest_pinned(plan):
-        assert os.sched_getaffinity(0) == {cores[-1]}
-        thread = threading.Thread(target=worker)
-        thread.start()
-        time.sleep(0.2)
-    try:
-        assert seen["thread"] == {cores[-1]}
-        assert os.sched_getaffinity(0) == before
-        assert os.sched_getaffinity(thread.native_id) == before     # a thread started inside
-    finally:
-        thread.join()
-    with rest_pinned(None):
-        assert os.sched_getaffinity(0) == before
-
-
-def test_descendants_lists_a_process_tree():
-    from services.placement import descendants
-    child = subprocess.Popen([sys.executable, "-c",
-                              "import subprocess, sys, time\n"
-                              "g = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(30)'])\n"
-                              "print(g.pid, flush=True); time.sleep(30)"],
-                             stdout=subprocess.PIPE, text=True)
-    try:
-        grandchild = int(child.stdout.readline())
-        assert {child.pid, grandchild} <= set(descendants(os.getpid()))
-        assert descendants(child.pid) == [grandchild]
-    finally:
-        os.kill(grandchild, 9)
-        child.kill()
-        child.wait()

@@ -29,7 +29,6 @@ from services.launcher import Endpoints, start_ray, train_distributed  # noqa: E
 from sagmcs.replay import concat_batches  # noqa: E402
 from sagmcs.rollout import play_episodes  # noqa: E402
 from services.learner import split  # noqa: E402
-from services.placement import node_processes  # noqa: E402
 from services.replay_shard import ReplayShard  # noqa: E402
 
 pytestmark = pytest.mark.slow
@@ -125,8 +124,6 @@ def first_run(cluster, tmp_path_factory):
                                                metadata=(("authorization", f"Bearer {TOKEN}"),)))
                 for c in statuses[0].components:       # while the processes run
                     cores[c.name] = sorted(os.sched_getaffinity(c.pid))
-                cores["driver"] = sorted(os.sched_getaffinity(0))
-                cores["node"] = affinities(set(node_processes()) - {c.pid for c in statuses[0].components})
                 try:
                     stub.GetStatus(pb.GetStatusRequest(), timeout=10)
                 except grpc.RpcError as exc:
@@ -134,26 +131,14 @@ def first_run(cluster, tmp_path_factory):
                 else:
                     refusals.append(None)
 
-    before = sorted(os.sched_getaffinity(0))
     result = train_distributed(quick_cfg(episodes=24), path, on_progress=on_progress,
                                endpoints=Endpoints(metrics_port=0, grpc_port=0, token=TOKEN))
-    cores["driver before"], cores["driver after"] = before, sorted(os.sched_getaffinity(0))
     CORES[path] = cores
     return path, result, rows, scraped, statuses, refusals
 
 
 CORES = {}          # run path -> {component: the cores its process ran on mid-run}
 
-
-def affinities(pids) -> dict[int, list[int]]:
-    """The cores of each of ``pids`` still running."""
-    out = {}
-    for pid in pids:
-        try:
-            out[pid] = sorted(os.sched_getaffinity(pid))
-        except OSError:         # ended meanwhile
-            pass
-    return out
 TOKEN = "a-bearer-token-for-the-run"
 
 
@@ -239,12 +224,8 @@ def test_the_learner_runs_on_a_core_of_its_own(first_run):
         return
     assert cores["learner"] == list(plan.learner)
     others = {name: cores[name] for name in ("shard-0", "shard-1", "rollout-0", "rollout-1",
-                                             "evaluator", "driver")}
+                                             "evaluator")}
     assert all(c == list(plan.others) for c in others.values()), others
-    # the node's GCS, raylet and agents too (this module's driver started the cluster)
-    node = cores["node"]
-    assert len(node) >= 2 and all(c == list(plan.others) for c in node.values()), node
-    assert cores["driver after"] == cores["driver before"]
 
 
 def test_resume_continues_counters(first_run, tmp_path):
