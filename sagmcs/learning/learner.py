@@ -122,6 +122,11 @@ def _autocast(precision: str, device: torch.device):
     return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16")
 
 
+def _cpu_copy(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+    """A copy of ``module``'s state dict on the CPU (weights to hand to other processes)."""
+    return {k: v.detach().to("cpu", copy=True) for k, v in module.state_dict().items()}
+
+
 def target_q(model, batch: dict[str, Any], precision: str, device: torch.device) -> torch.Tensor:
     """``model``'s Q(s', ·) of the batch's next observations (float32), without gradients."""
     next_inp, next_hidden = _inputs(batch, "next_", device)
@@ -161,7 +166,7 @@ class QLearner(Learner):
 
     def target_weights(self) -> dict[str, torch.Tensor]:
         """A CPU copy of the target network's weights (for :class:`~sagmcs.learning.targets.TargetNetwork`)."""
-        return {k: v.detach().to("cpu", copy=True) for k, v in self.target.state_dict().items()}
+        return _cpu_copy(self.target)
 
     def target_kept_by_next_update(self) -> bool:
         """Whether the next :meth:`update` leaves the target network as it is (no copy after it)."""
@@ -224,7 +229,7 @@ class QLearner(Learner):
 
     # ------------------------------------------------------------------ weights and state
     def policy_weights(self) -> dict[str, torch.Tensor]:
-        return {k: v.detach().to("cpu", copy=True) for k, v in self.model.state_dict().items()}
+        return _cpu_copy(self.model)
 
     def state_dict(self) -> dict[str, Any]:
         return {"model": self.model.state_dict(), "target": self.target.state_dict(),
@@ -293,7 +298,7 @@ class MaacLearner(Learner):
                 "grad_norm": float(grad_norm), **_q_stats(q_all.detach(), actions, y.detach())}
 
     def policy_weights(self) -> dict[str, torch.Tensor]:
-        return {k: v.detach().to("cpu", copy=True) for k, v in self.model.state_dict().items()}
+        return _cpu_copy(self.model)
 
     def state_dict(self) -> dict[str, Any]:
         return {"model": self.model.state_dict(), "target": self.target.state_dict(),
