@@ -20,10 +20,11 @@ import numpy as np
 import ray
 
 from sagmcs.learning.learner import make_learner
-from sagmcs.learning.targets import given_target_values, strip_target_values
+from sagmcs.learning.targets import strip_target_values
 from sagmcs.replay import concat_batches, full_obs_bytes_per_step, split_batch
 from sagmcs.train import checkpoint as ckpt
 from services.faults import FaultPoint
+from services.held_batches import HeldBatch, Part, hold
 
 #: Seconds a shard that failed to answer (empty, rate limited, dead) is left out of the split.
 SKIP_SECONDS = 1.0
@@ -125,6 +126,7 @@ class LearnerActor:
         self.shard_targets = bool(shard_targets) and hasattr(self.learner, "target_weights")
         self.sent_target: int | None = None       # the target version the shards were sent
         self.from_shards = 0                      # updates that used the shards' values
+        self.asked_again = 0                      # held batches whose values were asked again
         self._send_target(wait=True)
 
     # ------------------------------------------------------------------ plumbing
@@ -196,8 +198,10 @@ class LearnerActor:
         return [(i, n, self.shards[i].sample.remote(n, self.sample_timeout))
                 for i, n in zip(active, split(total, len(active))) if n > 0]
 
-    def _collect(self, calls) -> dict[str, Any] | None:
-        parts, missing, good = [], 0, []
+    def _collect(self, calls) -> tuple[dict[str, Any] | None, list[Part]]:
+        """The chunk joined from the calls' answers (a second round on the shards that answered
+        for the rows of those that did not), with its parts; None when rows are missing."""
+        parts, sources, missing, good = [], [], 0, []
         for i, n, ref in calls:
             try:
                 part = ray.get(ref, timeout=self.sample_timeout + 30.0)
@@ -208,6 +212,7 @@ class LearnerActor:
                 self.skip_until[i] = time.monotonic() + SKIP_SECONDS
             else:
                 parts.append(part)
+                sources.append(Part(self.shards[i], ref, n))
                 good.append(i)
         if missing and good:      # a second round on the shards that answered
             bad = [i for i in range(len(self.shards)) if i not in good]
@@ -220,16 +225,17 @@ class LearnerActor:
                     self.skip_until[i] = time.monotonic() + SKIP_SECONDS
                 else:
                     parts.append(part)
+                    sources.append(Part(self.shards[i], ref, n))
                     missing -= n
         if missing:
             self.sample_failures += 1
-            return None
+            return None, []
         if self.shard_targets and not all("target_q" in p for p in parts):
             parts = [strip_target_values(p) for p in parts]     # a shard without the target:
             self._send_target(again=True)                        # restarted, send it again
-        return concat_batches(parts)
+        return concat_batches(parts), sources
 
-    def _next_batch(self, batch_size: int) -> dict[str, Any] | None:
+    def _next_batch(self, batch_size: int) -> HeldBatch | None:
         """The next batch of the current chunk. At its last batch the prefetched chunk is
         collected, so that the batch after is always at hand (for :class:`TargetPrefetch`), and the
         calls for the one after that are issued at once: they render while the chunk trains.
@@ -239,11 +245,11 @@ class LearnerActor:
             calls = self.next if self.next is not None else self._issue(rows)
             self.next = None
             waited = time.monotonic()
-            chunk = self._collect(calls)
+            chunk, parts = self._collect(calls)
             self.next = self._issue(rows)
             self.wait_seconds += time.monotonic() - waited
             if chunk is not None:
-                self.ready.extend(split_batch(chunk, self.chunk))
+                self.ready.extend(hold(parts, split_batch(chunk, self.chunk)))
         return self.ready.popleft() if self.ready else None
 
     # ------------------------------------------------------------------ training
@@ -255,18 +261,22 @@ class LearnerActor:
         batch_size = self.cfg.learning.batch_size
         done, lags = 0, []
         while done < max_updates and time.monotonic() - started < max_seconds:
-            batch = self._next_batch(batch_size)
-            if batch is None:
+            held = self._next_batch(batch_size)
+            if held is None:
                 break
+            self._ask_again()
             computed = time.monotonic()
-            given = self._given(batch)
+            given = self._given(held)
+            batch = held.batch
             self.from_shards += given is not None
             if self.targets is not None:
                 following = self.ready[0] if self.ready else None
-                if following is not None and self._given(following) is not None \
+                if following is not None and self.shard_targets \
+                        and following.coming(self.learner.target_version) \
                         and self.learner.target_kept_by_next_update():
                     following = None             # its values come with it: nothing to compute
-                self.stats = self.targets.update(batch, following, next_q=given)
+                self.stats = self.targets.update(
+                    batch, following.batch if following is not None else None, next_q=given)
             else:
                 self.stats = self.learner.update(batch, next_q=given)
             self.update_seconds += time.monotonic() - computed
@@ -284,14 +294,21 @@ class LearnerActor:
                 "alpha": self.learner.temperature, "policy_lag": lags,
                 "sample_failures": self.sample_failures, "seconds": time.monotonic() - started,
                 "wait_seconds": self.wait_seconds, "update_seconds": self.update_seconds,
-                "targets_from_shards": self.from_shards,
+                "targets_from_shards": self.from_shards, "targets_asked_again": self.asked_again,
                 "targets_ahead": self.targets.used if self.targets is not None else 0}
 
-    def _given(self, batch: dict[str, Any]):
+    def _ask_again(self) -> None:
+        """The held batches whose target values are of an older target than the learner's (it
+        copied its target since they were rendered): their shards compute them again."""
+        if self.shard_targets:
+            version = self.learner.target_version
+            self.asked_again += sum(held.ask(version) for held in self.ready)
+
+    def _given(self, held: HeldBatch):
         """The batch's target values from the shards, if of the learner's current target."""
         if not self.shard_targets:
             return None
-        return given_target_values(batch, self.learner.target_version)
+        return held.values(self.learner.target_version, timeout=self.sample_timeout + 30.0)
 
     def checkpoint(self, counters: dict[str, int], name: str = "latest.pt") -> dict[str, int]:
         """Writes ``checkpoints/<name>``; returns the counters written (the learner's own updates

@@ -5,7 +5,8 @@ rate limiter (:class:`sagmcs.replay.RateLimiter`, DESIGN §4.1) that inserts and
   and the caller retries later, so nothing deadlocks on a small machine.
 - once the learner has sent its target network (``set_target``, at each target copy), every
   sampled batch also carries that network's values of its next observations
-  (:class:`sagmcs.learning.targets.TargetNetwork`), computed here instead of in the learner.
+  (:class:`sagmcs.learning.targets.TargetNetwork`), computed here instead of in the learner;
+  ``target_values`` computes them again for batches the learner holds across a copy.
 
 The actor is an asyncio actor: a waiting insert never blocks a sample (or ``stats()``) and vice
 versa. Sampling itself (rendering observations) runs in the event loop, one call at a time.
@@ -123,6 +124,18 @@ class ReplayShard:
                                                    initializer=torch.set_num_threads, initargs=(1,))
         await asyncio.get_running_loop().run_in_executor(
             self.torch_thread, self.targets.load, weights, version)
+
+    async def target_values(self, batch: dict[str, Any], start: int, step: int,
+                            version: int) -> np.ndarray | None:
+        """The target values of rows ``start::step`` of ``batch`` (one this shard sampled, passed
+        back by reference) under target ``version``; None when this shard does not have that
+        version (restarted; the learner then computes them). On the torch thread, in call order
+        with the loads: asked after a ``set_target``, they are of that target."""
+        if self.targets is None:
+            return None
+        return await asyncio.get_running_loop().run_in_executor(
+            self.torch_thread, self.targets.values_of, batch, slice(int(start), None, int(step)),
+            int(version))
 
     async def stats(self) -> dict[str, Any]:
         self.fault.tick()

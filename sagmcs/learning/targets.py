@@ -20,6 +20,7 @@ import torch
 from sagmcs.config import Config
 from sagmcs.learning.learner import resolve_precision, target_q
 from sagmcs.models import build_model
+from sagmcs.replay import take_rows
 
 
 class TargetNetwork:
@@ -43,6 +44,17 @@ class TargetNetwork:
         values = target_q(self.model, batch, self.precision, self.device).numpy()
         rows = values.shape[0]
         return {**batch, "target_q": values, "target_version": np.full(rows, self.version, np.int64)}
+
+    def values_of(self, batch: dict[str, Any], rows: slice, version: int) -> np.ndarray | None:
+        """The target values of ``batch``'s rows ``rows`` under target ``version`` (those it
+        carries when they are of that version, else computed now); None when this network is
+        not that version. A learner holding batches across a target copy asks for these."""
+        if self.version != version:
+            return None
+        versions = batch.get("target_version")
+        if versions is not None and (np.asarray(versions)[rows] == version).all():
+            return np.asarray(batch["target_q"][rows])
+        return target_q(self.model, take_rows(batch, rows), self.precision, self.device).numpy()
 
 
 def given_target_values(batch: dict[str, Any], version: int) -> torch.Tensor | None:

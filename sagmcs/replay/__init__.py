@@ -5,7 +5,7 @@ from sagmcs.replay.episode import Episode, EpisodeCollector, pack_adjacency, unp
 from sagmcs.replay.rate_limiter import RateLimiter
 from sagmcs.replay.samplers import Recent, Sampler, uniform
 from sagmcs.replay.storage import (CompactReplay, concat_batches, full_obs_bytes_per_step, obs_shapes,
-                                   split_batch)
+                                   split_batch, take_rows)
 
-__all__ = ["Episode", "EpisodeCollector", "CompactReplay", "concat_batches", "split_batch", "full_obs_bytes_per_step", "obs_shapes",
+__all__ = ["Episode", "EpisodeCollector", "CompactReplay", "concat_batches", "split_batch", "take_rows", "full_obs_bytes_per_step", "obs_shapes",
            "pack_adjacency", "RateLimiter", "Recent", "Sampler", "uniform", "unpack_adjacency"]

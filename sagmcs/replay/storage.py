@@ -76,11 +76,13 @@ def split_batch(batch: dict[str, Any], parts: int) -> list[dict[str, Any]]:
         raise ValueError(f"parts: expected an integer >= 1, got {parts!r}")
     if parts == 1:
         return [batch]
+    return [take_rows(batch, slice(i, None, int(parts))) for i in range(int(parts))]
 
-    def take(tree, i):
-        return {key: None if value is None else take(value, i) if isinstance(value, dict)
-                else value[i::parts] for key, value in tree.items()}
-    return [take(batch, i) for i in range(int(parts))]
+
+def take_rows(batch: dict[str, Any], rows) -> dict[str, Any]:
+    """The rows ``rows`` (a slice or index array) of a sampled batch (nested dicts of arrays)."""
+    return {key: None if value is None else take_rows(value, rows) if isinstance(value, dict)
+            else value[rows] for key, value in batch.items()}
 
 class CompactReplay:
     """Fixed-capacity ring of ``capacity_steps`` env steps (transitions) holding whole episodes.

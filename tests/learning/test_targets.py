@@ -69,3 +69,24 @@ def test_values_of_another_target_or_of_some_rows_only_are_not_used():
     rows = np.arange(mixed["target_version"].shape[0])
     assert (first["target_version"] == mixed["target_version"][rows[0::2]]).all()
     assert np.array_equal(second["target_q"], mixed["target_q"][1::2])
+
+
+def test_values_of_some_rows_are_of_the_asked_target_only():
+    cfg = load_config("tiny", ["learning.target_update_interval=1"])
+    learner = make_learner(cfg)
+    batch, other = _batches(cfg, 2)
+    targets = TargetNetwork(cfg)
+    assert targets.values_of(batch, slice(1, None, 3), 0) is None      # nothing loaded yet
+    targets.load(learner.target_weights(), 0)
+    old = targets.annotate(batch)
+    learner.update(other)                               # a copy: target 1 differs from target 0
+    targets.load(learner.target_weights(), 1)
+    assert targets.values_of(old, slice(1, None, 3), 0) is None        # not the loaded version
+    rows = slice(1, None, 3)
+    again = targets.values_of(old, rows, 1)             # computed anew: the rows carry target 0's
+    # (of fewer rows than the whole batch: equal up to float rounding, not bit for bit)
+    assert np.allclose(again, learner.target_values(batch).numpy()[rows], rtol=1e-5, atol=1e-6)
+    assert not np.array_equal(again, old["target_q"][rows])
+    kept = targets.annotate(batch)
+    kept["target_q"][rows] = 7.0                        # rows of this version: their own values
+    assert (targets.values_of(kept, rows, 1) == 7.0).all()

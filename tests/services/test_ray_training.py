@@ -346,9 +346,9 @@ def test_the_learner_trains_on_a_chunk_of_batches_per_sample_call(cluster, tmp_p
         for handle in (learner, store, shard):
             ray.kill(handle)
 
-@pytest.mark.parametrize("interval, least, most", [(1000, 8, 8), (3, 3, 7)])
+@pytest.mark.parametrize("interval, from_shards", [(1000, 8), (3, 6)])
 def test_the_shards_compute_the_target_values_the_learner_trains_on(cluster, tmp_path, interval,
-                                                                    least, most):
+                                                                    from_shards):
     from services.learner import LearnerActor
     from services.rollout import WeightsStore
     cfg = quick_cfg("services.sample_batches=4", "services.num_shards=1",
@@ -362,9 +362,11 @@ def test_the_shards_compute_the_target_values_the_learner_trains_on(cluster, tmp
             assert ray.get(shard.insert.remote(episodes, 1.0)) is True
         out = ray.get(learner.train.remote(8, 60.0))
         assert out["done"] == 8 and out["sample_failures"] == 0
-        # with a target copy every 3 updates, the 4th update's batch (of the first chunk, made
-        # with target 0) is of an older target than the learner's: it computes that one itself
-        assert least <= out["targets_from_shards"] <= most
+        # with a target copy every 3 updates, the learner computes the values of the batch
+        # right after each copy itself (updates 4 and 7); the shard computes again those of the
+        # batches it holds, rendered with the older target (chunks of 4: updates 5, 6 and 8)
+        assert out["targets_from_shards"] == from_shards
+        assert (out["targets_asked_again"] > 0) == (interval == 3)
         batch = ray.get(shard.sample.remote(4, 1.0))
         assert (batch["target_version"] == 8 // interval).all()
         assert batch["target_q"].shape[0] == 4 and np.isfinite(batch["target_q"]).all()

@@ -1,0 +1,36 @@
+"""services.held_batches without a cluster: where each row of a held batch came from, and which
+values a held batch gives."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sagmcs.replay import concat_batches, split_batch
+from services.held_batches import HeldBatch, Part, sources_of
+
+
+@pytest.mark.parametrize("rows, batches", [([32, 32], 8), ([3, 5], 4), ([7], 3), ([5, 1, 6], 4),
+                                           ([2, 2], 1)])
+def test_the_sources_of_a_batch_are_its_rows_in_order(rows, batches):
+    parts = [{"id": np.arange(n) + 100 * p} for p, n in enumerate(rows)]
+    by_ref = {f"ref{p}": part for p, part in enumerate(parts)}
+    split = split_batch(concat_batches(parts), batches)
+    sources = sources_of([Part(f"shard{p}", f"ref{p}", n) for p, n in enumerate(rows)], batches)
+    assert len(sources) == batches
+    for batch, from_parts in zip(split, sources):
+        rebuilt = [by_ref[s.ref]["id"][s.start::s.step] for s in from_parts]
+        assert np.array_equal(np.concatenate(rebuilt) if rebuilt else np.zeros(0), batch["id"])
+        assert all(s.shard == s.ref.replace("ref", "shard") for s in from_parts)
+
+
+def test_a_held_batch_gives_its_values_of_one_target_only():
+    q = np.ones((4, 2, 3), np.float32)
+    held = HeldBatch({"target_q": q, "target_version": np.full(4, 2, np.int64)})
+    assert held.coming(2) and not held.coming(3)
+    assert np.array_equal(held.values(2, timeout=1.0).numpy(), q)
+    assert held.values(3, timeout=1.0) is None
+    assert not held.ask(3)                          # no sources: nothing to ask
+    mixed = HeldBatch({"target_q": q, "target_version": np.array([2, 2, 3, 2])})
+    assert not mixed.coming(2) and mixed.values(2, timeout=1.0) is None
+    assert HeldBatch({"obs": q}).version is None
