@@ -52,6 +52,8 @@ class _Rows:
             busy = last["learner_update_s"] - mid["learner_update_s"]
             out["learner_ms_per_update"] = 1e3 * busy / updates if updates > 0 else None
             out["learner_busy"] = busy / window
+            ran = last.get("learner_update_cpu_s", 0.0) - mid.get("learner_update_cpu_s", 0.0)
+            out["learner_cpu_share"] = ran / busy if busy > 0 else None
             given = last.get("learner_targets_from_shards", 0) - mid.get("learner_targets_from_shards", 0)
             out["targets_from_shards"] = given / updates if updates > 0 else None
         return out

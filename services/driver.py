@@ -69,7 +69,7 @@ class Driver:
         self.replay_size: dict[str, int] = {}
         self.lags: list[float] = []
         self.learner_time = {"learner_wait_s": 0.0, "learner_update_s": 0.0,
-                             "learner_targets_from_shards": 0}
+                             "learner_update_cpu_s": 0.0, "learner_targets_from_shards": 0}
         self.last_stats = time.monotonic()
 
     # ------------------------------------------------------------------ submitting work
@@ -167,6 +167,9 @@ class Driver:
         self.lags = (self.lags + list(out["policy_lag"]))[-256:]
         self.learner_time = {"learner_wait_s": out["wait_seconds"],
                              "learner_update_s": out["update_seconds"],
+                             # of which the learner's thread ran (the rest: other threads or
+                             # processes had its core)
+                             "learner_update_cpu_s": out["update_cpu_seconds"],
                              # updates whose target values came from the replay shards
                              "learner_targets_from_shards": out["targets_from_shards"]}
         if self.exporter is not None:

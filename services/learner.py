@@ -116,6 +116,7 @@ class LearnerActor:
         self.stats: dict[str, float] = {}
         self.sample_failures = 0
         self.wait_seconds = self.update_seconds = 0.0     # waiting for batches / in updates
+        self.update_cpu_seconds = 0.0       # the CPU time of this thread in updates
         self.fault = FaultPoint("learner")
         self.targets = TargetPrefetch(self.learner, helper_cpus) \
             if helper_cpus and cfg.services.prefetch_targets and hasattr(self.learner, "target_values") \
@@ -265,7 +266,7 @@ class LearnerActor:
             if held is None:
                 break
             self._ask_again()
-            computed = time.monotonic()
+            computed, cpu = time.monotonic(), time.thread_time()
             given = self._given(held)
             batch = held.batch
             self.from_shards += given is not None
@@ -280,6 +281,7 @@ class LearnerActor:
             else:
                 self.stats = self.learner.update(batch, next_q=given)
             self.update_seconds += time.monotonic() - computed
+            self.update_cpu_seconds += time.thread_time() - cpu
             self._send_target()
             self.updates += 1
             done += 1
@@ -294,6 +296,7 @@ class LearnerActor:
                 "alpha": self.learner.temperature, "policy_lag": lags,
                 "sample_failures": self.sample_failures, "seconds": time.monotonic() - started,
                 "wait_seconds": self.wait_seconds, "update_seconds": self.update_seconds,
+                "update_cpu_seconds": self.update_cpu_seconds,
                 "targets_from_shards": self.from_shards, "targets_asked_again": self.asked_again,
                 "targets_ahead": self.targets.used if self.targets is not None else 0}
 

@@ -61,6 +61,7 @@ class ReplayShard:
         self.fault = FaultPoint("shard")
         self.targets = None             # a TargetNetwork once the learner has sent one
         self.torch_thread = None        # the one thread that loads it and computes with it
+        self.target_loaded = -1         # the newest target version loaded
 
     def _condition(self) -> asyncio.Condition:
         if self.cond is None:
@@ -124,15 +125,22 @@ class ReplayShard:
                                                    initializer=torch.set_num_threads, initargs=(1,))
         await asyncio.get_running_loop().run_in_executor(
             self.torch_thread, self.targets.load, weights, version)
+        cond = self._condition()
+        async with cond:
+            self.target_loaded = max(self.target_loaded, int(version))
+            cond.notify_all()
 
-    async def target_values(self, batch: dict[str, Any], start: int, step: int,
-                            version: int) -> np.ndarray | None:
+    async def target_values(self, batch: dict[str, Any], start: int, step: int, version: int,
+                            timeout: float = 1.0) -> np.ndarray | None:
         """The target values of rows ``start::step`` of ``batch`` (one this shard sampled, passed
         back by reference) under target ``version``; None when this shard does not have that
-        version (restarted; the learner then computes them). On the torch thread, in call order
-        with the loads: asked after a ``set_target``, they are of that target."""
-        if self.targets is None:
-            return None
+        version (restarted, or a newer one came; the learner then computes them). Calls with
+        arguments to fetch may start out of order: one asked right after a ``set_target`` waits
+        (up to ``timeout`` s) for that target to be loaded."""
+        cond = self._condition()
+        async with cond:
+            if not await self._wait(lambda: self.target_loaded >= version, timeout):
+                return None
         return await asyncio.get_running_loop().run_in_executor(
             self.torch_thread, self.targets.values_of, batch, slice(int(start), None, int(step)),
             int(version))
