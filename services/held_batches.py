@@ -20,6 +20,7 @@ import ray
 import torch
 
 from sagmcs.learning.targets import given_target_values
+from sagmcs.replay import block
 
 
 @dataclass(frozen=True)
@@ -32,24 +33,20 @@ class Part:
 
 @dataclass(frozen=True)
 class Source:
-    """Rows ``start::step`` of a part: where some rows of a held batch came from."""
+    """Rows ``start:stop`` of a part: where some rows of a held batch came from."""
     shard: Any
     ref: Any
     start: int
-    step: int
+    stop: int
 
 
 def sources_of(parts: list[Part], batches: int) -> list[list[Source]]:
-    """Per batch of ``split_batch(concat_batches(parts), batches)``, the sources of its rows in
-    order: batch j takes rows j, j + batches, … of the joined parts."""
-    out: list[list[Source]] = [[] for _ in range(batches)]
-    offset = 0
-    for part in parts:
-        for j in range(batches):
-            start = (j - offset) % batches
-            if start < part.rows:
-                out[j].append(Source(part.shard, part.ref, start, batches))
-        offset += part.rows
+    """Per batch of ``deal_batches(answers, batches)``, the sources of its rows in order."""
+    out: list[list[Source]] = []
+    for j in range(batches):
+        rows = [(part, block(part.rows, batches, j)) for part in parts]
+        out.append([Source(part.shard, part.ref, r.start, r.stop) for part, r in rows
+                    if r.stop > r.start])
     return out
 
 
@@ -73,7 +70,7 @@ class HeldBatch:
         already or it has no sources; True when it asked."""
         if self.coming(version) or not self.sources:
             return False
-        self.asked = (version, [s.shard.target_values.remote(s.ref, s.start, s.step, version)
+        self.asked = (version, [s.shard.target_values.remote(s.ref, s.start, s.stop, version)
                                 for s in self.sources])
         return True
 

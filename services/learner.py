@@ -21,7 +21,7 @@ import ray
 
 from sagmcs.learning.learner import make_learner
 from sagmcs.learning.targets import strip_target_values
-from sagmcs.replay import concat_batches, full_obs_bytes_per_step, split_batch
+from sagmcs.replay import deal_batches, full_obs_bytes_per_step
 from sagmcs.train import checkpoint as ckpt
 from services.faults import FaultPoint
 from services.held_batches import HeldBatch, Part, hold
@@ -199,9 +199,9 @@ class LearnerActor:
         return [(i, n, self.shards[i].sample.remote(n, self.sample_timeout))
                 for i, n in zip(active, split(total, len(active))) if n > 0]
 
-    def _collect(self, calls) -> tuple[dict[str, Any] | None, list[Part]]:
-        """The chunk joined from the calls' answers (a second round on the shards that answered
-        for the rows of those that did not), with its parts; None when rows are missing."""
+    def _collect(self, calls) -> tuple[list[dict[str, Any]] | None, list[Part]]:
+        """The calls' answers (a second round on the shards that answered for the rows of those
+        that did not) and where they are; None when rows are missing."""
         parts, sources, missing, good = [], [], 0, []
         for i, n, ref in calls:
             try:
@@ -234,7 +234,7 @@ class LearnerActor:
         if self.shard_targets and not all("target_q" in p for p in parts):
             parts = [strip_target_values(p) for p in parts]     # a shard without the target:
             self._send_target(again=True)                        # restarted, send it again
-        return concat_batches(parts), sources
+        return parts, sources
 
     def _next_batch(self, batch_size: int) -> HeldBatch | None:
         """The next batch of the current chunk. At its last batch the prefetched chunk is
@@ -246,11 +246,11 @@ class LearnerActor:
             calls = self.next if self.next is not None else self._issue(rows)
             self.next = None
             waited = time.monotonic()
-            chunk, parts = self._collect(calls)
+            answers, parts = self._collect(calls)
             self.next = self._issue(rows)
             self.wait_seconds += time.monotonic() - waited
-            if chunk is not None:
-                self.ready.extend(hold(parts, split_batch(chunk, self.chunk)))
+            if answers is not None:
+                self.ready.extend(hold(parts, deal_batches(answers, self.chunk)))
         return self.ready.popleft() if self.ready else None
 
     # ------------------------------------------------------------------ training

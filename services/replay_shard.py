@@ -130,9 +130,9 @@ class ReplayShard:
             self.target_loaded = max(self.target_loaded, int(version))
             cond.notify_all()
 
-    async def target_values(self, batch: dict[str, Any], start: int, step: int, version: int,
+    async def target_values(self, batch: dict[str, Any], start: int, stop: int, version: int,
                             timeout: float = 1.0) -> np.ndarray | None:
-        """The target values of rows ``start::step`` of ``batch`` (one this shard sampled, passed
+        """The target values of rows ``start:stop`` of ``batch`` (one this shard sampled, passed
         back by reference) under target ``version``; None when this shard does not have that
         version (restarted, or a newer one came; the learner then computes them). Calls with
         arguments to fetch may start out of order: one asked right after a ``set_target`` waits
@@ -142,7 +142,7 @@ class ReplayShard:
             if not await self._wait(lambda: self.target_loaded >= version, timeout):
                 return None
         return await asyncio.get_running_loop().run_in_executor(
-            self.torch_thread, self.targets.values_of, batch, slice(int(start), None, int(step)),
+            self.torch_thread, self.targets.values_of, batch, slice(int(start), int(stop)),
             int(version))
 
     async def stats(self) -> dict[str, Any]:

@@ -4,8 +4,8 @@ observations rendered at sample time with the environment's own code. numpy only
 from sagmcs.replay.episode import Episode, EpisodeCollector, pack_adjacency, unpack_adjacency
 from sagmcs.replay.rate_limiter import RateLimiter
 from sagmcs.replay.samplers import Recent, Sampler, uniform
-from sagmcs.replay.storage import (CompactReplay, concat_batches, full_obs_bytes_per_step, obs_shapes,
-                                   split_batch, take_rows)
+from sagmcs.replay.storage import (CompactReplay, block, concat_batches, deal_batches,
+                                   full_obs_bytes_per_step, obs_shapes, take_rows)
 
-__all__ = ["Episode", "EpisodeCollector", "CompactReplay", "concat_batches", "split_batch", "take_rows", "full_obs_bytes_per_step", "obs_shapes",
-           "pack_adjacency", "RateLimiter", "Recent", "Sampler", "uniform", "unpack_adjacency"]
+__all__ = ["Episode", "EpisodeCollector", "CompactReplay", "block", "concat_batches", "deal_batches", "take_rows",
+           "full_obs_bytes_per_step", "obs_shapes", "pack_adjacency", "RateLimiter", "Recent", "Sampler", "uniform", "unpack_adjacency"]

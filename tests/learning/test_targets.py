@@ -8,7 +8,7 @@ from sagmcs.bench import _sample_batch_source
 from sagmcs.config import load_config
 from sagmcs.learning.learner import make_learner
 from sagmcs.learning.targets import TargetNetwork, given_target_values, strip_target_values
-from sagmcs.replay import concat_batches, split_batch
+from sagmcs.replay import concat_batches, deal_batches
 
 
 def _batches(cfg, n):
@@ -64,11 +64,11 @@ def test_values_of_another_target_or_of_some_rows_only_are_not_used():
     assert given_target_values(one, 0) is None                  # a batch without values
     mixed = concat_batches([old, new])
     assert given_target_values(mixed, 1) is None and given_target_values(mixed, 0) is None
-    # rows dealt into parts keep their own versions and values
-    first, second = split_batch(mixed, 2)
-    rows = np.arange(mixed["target_version"].shape[0])
-    assert (first["target_version"] == mixed["target_version"][rows[0::2]]).all()
-    assert np.array_equal(second["target_q"], mixed["target_q"][1::2])
+    # rows dealt into batches keep their own versions and values
+    first, second = deal_batches([old, new], 2)
+    half = old["target_version"].shape[0] // 2
+    assert (first["target_version"][:half] == 0).all() and (first["target_version"][half:] == 1).all()
+    assert np.array_equal(second["target_q"][:half], old["target_q"][half:])
 
 
 def test_values_of_some_rows_are_of_the_asked_target_only():

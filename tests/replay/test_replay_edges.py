@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from sagmcs.config import load_config
-from sagmcs.replay import CompactReplay, concat_batches, split_batch
+from sagmcs.replay import CompactReplay, block, concat_batches, deal_batches
 from tests.replay.test_replay import run_episodes
 
 
@@ -72,20 +72,22 @@ def test_concat_batches_joins_in_order_and_keeps_none_and_nesting():
 
 
 
-def test_split_batch_deals_rows_in_turn_so_every_part_holds_rows_of_every_shard():
+def test_deal_batches_gives_every_batch_a_block_of_every_part_in_contiguous_arrays():
     shard0 = {"a": np.arange(4), "obs": {"x": np.arange(8).reshape(4, 2)}, "hidden": None}
-    shard1 = {"a": np.arange(10, 14), "obs": {"x": np.arange(10, 18).reshape(4, 2)}, "hidden": None}
-    parts = split_batch(concat_batches([shard0, shard1]), 4)
-    assert [p["a"].tolist() for p in parts] == [[0, 10], [1, 11], [2, 12], [3, 13]]
-    assert parts[1]["obs"]["x"].tolist() == [[2, 3], [12, 13]]
-    assert all(p["hidden"] is None for p in parts)
-    whole = concat_batches([shard0, shard1])
-    assert split_batch(whole, 1) == [whole]
-    assert sorted(np.concatenate([p["a"] for p in split_batch(whole, 3)]).tolist()) \
-        == sorted(whole["a"].tolist())                  # uneven parts: every row exactly once
+    shard1 = {"a": np.arange(10, 16), "obs": {"x": np.arange(10, 22).reshape(6, 2)}, "hidden": None}
+    batches = deal_batches([shard0, shard1], 2)
+    assert [b["a"].tolist() for b in batches] == [[0, 1, 10, 11, 12], [2, 3, 13, 14, 15]]
+    assert batches[1]["obs"]["x"].tolist() == [[4, 5], [6, 7], [16, 17], [18, 19], [20, 21]]
+    assert all(b["hidden"] is None and b["obs"]["x"].flags.c_contiguous for b in batches)
+    assert [block(6, 2, j) for j in range(2)] == [slice(0, 3), slice(3, 6)]
+    whole = deal_batches([shard0, shard1], 1)[0]
+    assert whole["a"].tolist() == [0, 1, 2, 3, 10, 11, 12, 13, 14, 15]
+    assert sorted(np.concatenate([b["a"] for b in deal_batches([shard0, shard1], 3)]).tolist()) \
+        == sorted(whole["a"].tolist())                  # uneven blocks: every row exactly once
     for bad in (0, 2.5, True):
-        with pytest.raises(ValueError, match="parts"):
-            split_batch(whole, bad)
+        with pytest.raises(ValueError, match="batches"):
+            deal_batches([whole], bad)
+
 
 def test_samplers_reach_both_ends_of_their_window():
     from sagmcs.replay.samplers import Recent, uniform

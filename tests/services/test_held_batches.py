@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sagmcs.replay import concat_batches, split_batch
+from sagmcs.replay import deal_batches
 from services.held_batches import HeldBatch, Part, sources_of
 
 
@@ -15,11 +15,11 @@ from services.held_batches import HeldBatch, Part, sources_of
 def test_the_sources_of_a_batch_are_its_rows_in_order(rows, batches):
     parts = [{"id": np.arange(n) + 100 * p} for p, n in enumerate(rows)]
     by_ref = {f"ref{p}": part for p, part in enumerate(parts)}
-    split = split_batch(concat_batches(parts), batches)
+    dealt = deal_batches(parts, batches)
     sources = sources_of([Part(f"shard{p}", f"ref{p}", n) for p, n in enumerate(rows)], batches)
     assert len(sources) == batches
-    for batch, from_parts in zip(split, sources):
-        rebuilt = [by_ref[s.ref]["id"][s.start::s.step] for s in from_parts]
+    for batch, from_parts in zip(dealt, sources):
+        rebuilt = [by_ref[s.ref]["id"][s.start:s.stop] for s in from_parts]
         assert np.array_equal(np.concatenate(rebuilt) if rebuilt else np.zeros(0), batch["id"])
         assert all(s.shard == s.ref.replace("ref", "shard") for s in from_parts)
 
