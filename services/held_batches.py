@@ -7,7 +7,7 @@ reference, only the values come back) instead of computing them itself.
     held = hold(parts, batches)              # a collected chunk, split into its batches
     for h in held_batches:                   # before each update: the stale ones, asked again
         h.ask(learner.target_version)
-    next_q = h.values(learner.target_version, timeout)   # its turn: given, asked or None
+    next_q = h.values(learner.target_version, wait)      # its turn: given, answered or None
 """
 
 from __future__ import annotations
@@ -74,15 +74,17 @@ class HeldBatch:
                                 for s in self.sources])
         return True
 
-    def values(self, version: int, timeout: float) -> torch.Tensor | None:
+    def values(self, version: int, wait: float) -> torch.Tensor | None:
         """Target ``version``'s values of the batch: the ones it came with, else the shards'
-        answers (waiting up to ``timeout`` s for them); None when neither is there."""
+        answers if they come within ``wait`` s; None when neither is there."""
         given = given_target_values(self.batch, version) if self.version == version else None
         if given is not None or self.asked is None or self.asked[0] != version:
             return given
         refs, self.asked = self.asked[1], None
+        if len(ray.wait(refs, num_returns=len(refs), timeout=wait)[0]) < len(refs):
+            return None
         try:
-            answers = ray.get(refs, timeout=timeout)
+            answers = ray.get(refs, timeout=1.0)
         except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError):
             return None
         if any(a is None for a in answers):

@@ -64,6 +64,10 @@ class TargetPrefetch:
         self.ahead: tuple[dict, Any] | None = None        # (batch, future of its target values)
         self.used = 0                                        # updates that got them ahead
 
+    def has(self, batch: dict[str, Any]) -> bool:
+        """Whether it is computing (or has computed) ``batch``'s values ahead."""
+        return self.ahead is not None and self.ahead[0] is batch
+
     def update(self, batch: dict[str, Any], following: dict[str, Any] | None,
                next_q=None) -> dict[str, float]:
         """``learner.update(batch)``; ``following``: the batch after, to compute ahead (None:
@@ -84,7 +88,7 @@ class LearnerActor:
     def __init__(self, cfg, run_dir: str, store, shards: list, publish_every: int = 8,
                  resume: bool = False, sample_timeout: float = 0.5, version_floor: int = 0,
                  threads: int = 0, helper_cpus: tuple[int, ...] | None = None,
-                 shard_targets: bool = False):
+                 shard_targets: bool = False, answer_wait: float | None = None):
         import torch
         torch.set_num_threads(threads or cfg.services.learner_threads or os.cpu_count() or 1)
         self.cfg = cfg
@@ -128,6 +132,8 @@ class LearnerActor:
         self.sent_target: int | None = None       # the target version the shards were sent
         self.from_shards = 0                      # updates that used the shards' values
         self.asked_again = 0                      # held batches whose values were asked again
+        self.answer_wait = answer_wait            # None: as long as computing them here takes
+        self.own_target_s = 0.0                   # how long that takes (a moving average)
         self._send_target(wait=True)
 
     # ------------------------------------------------------------------ plumbing
@@ -269,7 +275,6 @@ class LearnerActor:
             computed, cpu = time.monotonic(), time.thread_time()
             given = self._given(held)
             batch = held.batch
-            self.from_shards += given is not None
             if self.targets is not None:
                 following = self.ready[0] if self.ready else None
                 if following is not None and self.shard_targets \
@@ -308,10 +313,20 @@ class LearnerActor:
             self.asked_again += sum(held.ask(version) for held in self.ready)
 
     def _given(self, held: HeldBatch):
-        """The batch's target values from the shards, if of the learner's current target."""
+        """The batch's target values from the shards, if of the learner's current target (the
+        answers asked for at a copy awaited as long as computing them here takes, or
+        ``answer_wait``); else computed here."""
         if not self.shard_targets:
             return None
-        return held.values(self.learner.target_version, timeout=self.sample_timeout + 30.0)
+        wait = self.answer_wait if self.answer_wait is not None else self.own_target_s
+        values = held.values(self.learner.target_version, wait=wait)
+        self.from_shards += values is not None
+        if values is None and not (self.targets is not None and self.targets.has(held.batch)):
+            started = time.monotonic()
+            values = self.learner.target_values(held.batch)
+            took = time.monotonic() - started
+            self.own_target_s = took if not self.own_target_s else 0.8 * self.own_target_s + 0.2 * took
+        return values
 
     def checkpoint(self, counters: dict[str, int], name: str = "latest.pt") -> dict[str, int]:
         """Writes ``checkpoints/<name>``; returns the counters written (the learner's own updates

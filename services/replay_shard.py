@@ -22,8 +22,14 @@ from typing import Any
 import numpy as np
 import ray
 
-from sagmcs.replay import CompactReplay, RateLimiter
+from sagmcs.learning.targets import TargetNetwork, with_values
+from sagmcs.replay import CompactReplay, RateLimiter, rows_of
 from services.faults import FaultPoint
+from services.priority_thread import PriorityThread
+
+#: Priorities on a shard's torch thread: target loads, values the learner waits for, values of
+#: batches rendered ahead.
+LOAD, WAITED_FOR, AHEAD = 0, 1, 2
 
 
 def shard_capacity(cfg, num_shards: int, hidden_size: int) -> int:
@@ -105,26 +111,25 @@ class ReplayShard:
             cond.notify_all()
         if self.targets is None:
             return batch
-        # on the shard's one torch thread, off the event loop (inserts and stats go on meanwhile)
-        # and in call order with the loads, so a batch's version is the weights it was computed with
-        return await asyncio.get_running_loop().run_in_executor(
-            self.torch_thread, self.targets.annotate, batch)
+        # on the shard's one torch thread, off the event loop (inserts and stats go on
+        # meanwhile), a learner's batch at a time, so that the values the learner waits for
+        # (target_values) go in between; each block is tagged with the weights it was computed with
+        rows, step = rows_of(batch), self.cfg.learning.batch_size
+        pieces = await asyncio.gather(*[
+            self.torch_thread.run(AHEAD, self.targets.compute, batch, slice(i, i + step))
+            for i in range(0, rows, step)])
+        return with_values(batch, list(pieces))
 
     async def set_target(self, weights: dict, version: int) -> None:
         """The learner's target network (weights and version) for the batches sampled next."""
         if self.targets is None:
-            from concurrent.futures import ThreadPoolExecutor
-
             import torch
 
             from sagmcs.learning.allocator import keep_freed_memory
-            from sagmcs.learning.targets import TargetNetwork
             keep_freed_memory()         # a forward pass a call: keep its blocks, as the learner does
             self.targets = TargetNetwork(self.cfg)
-            self.torch_thread = ThreadPoolExecutor(1, thread_name_prefix="targets",
-                                                   initializer=torch.set_num_threads, initargs=(1,))
-        await asyncio.get_running_loop().run_in_executor(
-            self.torch_thread, self.targets.load, weights, version)
+            self.torch_thread = PriorityThread("targets", lambda: torch.set_num_threads(1))
+        await self.torch_thread.run(LOAD, self.targets.load, weights, version)
         cond = self._condition()
         async with cond:
             self.target_loaded = max(self.target_loaded, int(version))
@@ -141,9 +146,8 @@ class ReplayShard:
         async with cond:
             if not await self._wait(lambda: self.target_loaded >= version, timeout):
                 return None
-        return await asyncio.get_running_loop().run_in_executor(
-            self.torch_thread, self.targets.values_of, batch, slice(int(start), int(stop)),
-            int(version))
+        return await self.torch_thread.run(WAITED_FOR, self.targets.values_of, batch,
+                                           slice(int(start), int(stop)), int(version))
 
     async def stats(self) -> dict[str, Any]:
         self.fault.tick()

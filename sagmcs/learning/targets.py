@@ -41,9 +41,13 @@ class TargetNetwork:
         ``target_version`` (int64, per row); unchanged before the first :meth:`load`."""
         if self.version is None:
             return batch
-        values = target_q(self.model, batch, self.precision, self.device).numpy()
-        rows = values.shape[0]
-        return {**batch, "target_q": values, "target_version": np.full(rows, self.version, np.int64)}
+        return with_values(batch, [self.compute(batch, slice(None))])
+
+    def compute(self, batch: dict[str, Any], rows: slice) -> tuple[np.ndarray, int]:
+        """The values of ``batch``'s rows ``rows`` and the version they are of (after a
+        :meth:`load`)."""
+        values = target_q(self.model, take_rows(batch, rows), self.precision, self.device)
+        return values.numpy(), int(self.version)
 
     def values_of(self, batch: dict[str, Any], rows: slice, version: int) -> np.ndarray | None:
         """The target values of ``batch``'s rows ``rows`` under target ``version`` (those it
@@ -55,6 +59,14 @@ class TargetNetwork:
         if versions is not None and (np.asarray(versions)[rows] == version).all():
             return np.asarray(batch["target_q"][rows])
         return target_q(self.model, take_rows(batch, rows), self.precision, self.device).numpy()
+
+
+def with_values(batch: dict[str, Any], pieces: list[tuple[np.ndarray, int]]) -> dict[str, Any]:
+    """``batch`` with the values :meth:`TargetNetwork.compute` gave for its rows, block after
+    block in order, each block's rows tagged with its version."""
+    return {**batch, "target_q": np.concatenate([values for values, _ in pieces]),
+            "target_version": np.concatenate([np.full(len(values), version, np.int64)
+                                              for values, version in pieces])}
 
 
 def given_target_values(batch: dict[str, Any], version: int) -> torch.Tensor | None:

@@ -5,7 +5,7 @@ from sagmcs.replay.episode import Episode, EpisodeCollector, pack_adjacency, unp
 from sagmcs.replay.rate_limiter import RateLimiter
 from sagmcs.replay.samplers import Recent, Sampler, uniform
 from sagmcs.replay.storage import (CompactReplay, block, concat_batches, deal_batches,
-                                   full_obs_bytes_per_step, obs_shapes, take_rows)
+                                   full_obs_bytes_per_step, obs_shapes, rows_of, take_rows)
 
-__all__ = ["Episode", "EpisodeCollector", "CompactReplay", "block", "concat_batches", "deal_batches", "take_rows",
+__all__ = ["Episode", "EpisodeCollector", "CompactReplay", "block", "concat_batches", "deal_batches", "rows_of", "take_rows",
            "full_obs_bytes_per_step", "obs_shapes", "pack_adjacency", "RateLimiter", "Recent", "Sampler", "uniform", "unpack_adjacency"]

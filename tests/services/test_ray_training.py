@@ -356,7 +356,9 @@ def test_the_shards_compute_the_target_values_the_learner_trains_on(cluster, tmp
     episodes, hidden = _episodes(cfg)
     shard = ReplayShard.remote(cfg, 0, 400, hidden, 33, 100.0, 1e6)
     store = WeightsStore.remote()
-    learner = LearnerActor.remote(cfg, str(tmp_path), store, [shard], shard_targets=True)
+    # (answer_wait: the answers asked for at a copy are awaited, however long an idle shard takes)
+    learner = LearnerActor.remote(cfg, str(tmp_path), store, [shard], shard_targets=True,
+                                  answer_wait=30.0)
     try:
         for _ in range(2):
             assert ray.get(shard.insert.remote(episodes, 1.0)) is True
