@@ -1,13 +1,12 @@
-"""The batches a learner holds (DESIGN §4.1, ``services.shard_targets``): it samples chunks ahead,
-so at a target copy it still holds batches whose target values the shards computed with the old
-target. Each held batch remembers which shard rendered which of its rows, and the learner asks
-those shards for the new target's values of them (``ReplayShard.target_values``; the rows go by
-reference, only the values come back) instead of computing them itself.
+"""The batches a learner holds (DESIGN §4.1, ``services.shard_targets``): it samples chunks of
+batches ahead; each held batch remembers which shard sampled which of its rows, so that the
+learner can ask those shards for the target network's values of them a batch or two before it
+trains on it (``ReplayShard.target_values``: the rows go by reference, only the values come
+back), and again for the new target after a target copy.
 
-    held = hold(parts, batches)              # a collected chunk, split into its batches
-    for h in held_batches:                   # before each update: the stale ones, asked again
-        h.ask(learner.target_version)
-    next_q = h.values(learner.target_version, wait)      # its turn: given, answered or None
+    held = hold(parts, deal_batches(answers, k))    # a collected chunk, dealt into k batches
+    held[1].ask(learner.target_version)             # ahead of its turn
+    next_q = held[1].values(learner.target_version, wait)    # its turn: the answer, or None
 """
 
 from __future__ import annotations
@@ -19,7 +18,6 @@ import numpy as np
 import ray
 import torch
 
-from sagmcs.learning.targets import given_target_values
 from sagmcs.replay import block
 
 
@@ -57,13 +55,12 @@ class HeldBatch:
         self.batch = batch
         self.sources = sources or []
         self.asked: tuple[int, list] | None = None      # (target version, answers' refs)
-        versions = batch.get("target_version")
-        self.version = int(versions[0]) if versions is not None and len(versions) \
-            and "target_q" in batch and (versions == versions[0]).all() else None
+        self.answer: tuple[int, torch.Tensor] | None = None  # (target version, its values)
+        self.refused = False                             # a shard answered it lacks the target
 
     def coming(self, version: int) -> bool:
         """Whether its values of target ``version`` are at hand or asked for."""
-        return self.version == version or (self.asked is not None and self.asked[0] == version)
+        return any(x is not None and x[0] == version for x in (self.answer, self.asked))
 
     def ask(self, version: int) -> bool:
         """Asks the shards for target ``version``'s values of its rows, unless they are coming
@@ -75,11 +72,12 @@ class HeldBatch:
         return True
 
     def values(self, version: int, wait: float) -> torch.Tensor | None:
-        """Target ``version``'s values of the batch: the ones it came with, else the shards'
-        answers if they come within ``wait`` s; None when neither is there."""
-        given = given_target_values(self.batch, version) if self.version == version else None
-        if given is not None or self.asked is None or self.asked[0] != version:
-            return given
+        """Target ``version``'s values of the batch, if the shards' answers to it are in within
+        ``wait`` s; else None."""
+        if self.answer is not None and self.answer[0] == version:
+            return self.answer[1]
+        if self.asked is None or self.asked[0] != version:
+            return None
         refs, self.asked = self.asked[1], None
         if len(ray.wait(refs, num_returns=len(refs), timeout=wait)[0]) < len(refs):
             return None
@@ -88,12 +86,10 @@ class HeldBatch:
         except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError):
             return None
         if any(a is None for a in answers):
-            return None          # a shard without that target (restarted meanwhile)
-        values = np.concatenate(answers)
-        self.batch = {**self.batch, "target_q": values,
-                      "target_version": np.full(len(values), version, np.int64)}
-        self.version = version
-        return torch.from_numpy(values)
+            self.refused = True      # a shard without that target (restarted meanwhile)
+            return None
+        self.answer = (version, torch.from_numpy(np.concatenate(answers)))
+        return self.answer[1]
 
 
 def hold(parts: list[Part], batches: list[dict[str, Any]]) -> list[HeldBatch]:

@@ -10,6 +10,7 @@ The weights version is the number of updates the weights have seen, as in the se
 
 from __future__ import annotations
 
+import itertools
 import os
 import time
 from collections import deque
@@ -20,7 +21,6 @@ import numpy as np
 import ray
 
 from sagmcs.learning.learner import make_learner
-from sagmcs.learning.targets import strip_target_values
 from sagmcs.replay import deal_batches, full_obs_bytes_per_step
 from sagmcs.train import checkpoint as ckpt
 from services.faults import FaultPoint
@@ -28,6 +28,9 @@ from services.held_batches import HeldBatch, Part, hold
 
 #: Seconds a shard that failed to answer (empty, rate limited, dead) is left out of the split.
 SKIP_SECONDS = 1.0
+#: Batches after the current one whose target values the learner asks the shards for, so that
+#: they are computed before it trains on them (``services.shard_targets``).
+ASK_AHEAD = 2
 #: The most bytes of rendered observations one chunk of batches may hold (it is a transfer through
 #: the object store, which ``services.launcher`` caps at 1 GB on a local cluster).
 CHUNK_BYTES = 64 * 1024 ** 2
@@ -64,17 +67,13 @@ class TargetPrefetch:
         self.ahead: tuple[dict, Any] | None = None        # (batch, future of its target values)
         self.used = 0                                        # updates that got them ahead
 
-    def has(self, batch: dict[str, Any]) -> bool:
-        """Whether it is computing (or has computed) ``batch``'s values ahead."""
-        return self.ahead is not None and self.ahead[0] is batch
-
-    def update(self, batch: dict[str, Any], following: dict[str, Any] | None,
-               next_q=None) -> dict[str, float]:
+    def update(self, batch: dict[str, Any], following: dict[str, Any] | None) -> dict[str, float]:
         """``learner.update(batch)``; ``following``: the batch after, to compute ahead (None:
-        not needed); ``next_q``: the batch's target values when they came with it."""
+        none)."""
+        next_q = None
         if self.ahead is not None:
             values = self.ahead[1].result()         # never left running beside an update
-            if self.ahead[0] is batch and next_q is None:
+            if self.ahead[0] is batch:
                 next_q = values
                 self.used += 1
         self.ahead = None
@@ -122,13 +121,14 @@ class LearnerActor:
         self.wait_seconds = self.update_seconds = 0.0     # waiting for batches / in updates
         self.update_cpu_seconds = 0.0       # the CPU time of this thread in updates
         self.fault = FaultPoint("learner")
+        # the shards compute the target values of what they sampled (sagmcs.learning.targets),
+        # else a thread of this process may, on a core the learner does not use
+        self.shard_targets = bool(shard_targets) and hasattr(self.learner, "target_weights")
         self.targets = TargetPrefetch(self.learner, helper_cpus) \
-            if helper_cpus and cfg.services.prefetch_targets and hasattr(self.learner, "target_values") \
-            else None
+            if helper_cpus and cfg.services.prefetch_targets and not self.shard_targets \
+            and hasattr(self.learner, "target_values") else None
         self.pending = None           # (the store's set call, its version) not yet answered
         self.publish()
-        # the shards compute the target values of what they render (sagmcs.learning.targets)
-        self.shard_targets = bool(shard_targets) and hasattr(self.learner, "target_weights")
         self.sent_target: int | None = None       # the target version the shards were sent
         self.from_shards = 0                      # updates that used the shards' values
         self.asked_again = 0                      # held batches whose values were asked again
@@ -237,9 +237,6 @@ class LearnerActor:
         if missing:
             self.sample_failures += 1
             return None, []
-        if self.shard_targets and not all("target_q" in p for p in parts):
-            parts = [strip_target_values(p) for p in parts]     # a shard without the target:
-            self._send_target(again=True)                        # restarted, send it again
         return parts, sources
 
     def _next_batch(self, batch_size: int) -> HeldBatch | None:
@@ -271,20 +268,16 @@ class LearnerActor:
             held = self._next_batch(batch_size)
             if held is None:
                 break
-            self._ask_again()
+            self._ask_ahead(held)
             computed, cpu = time.monotonic(), time.thread_time()
-            given = self._given(held)
             batch = held.batch
-            if self.targets is not None:
-                following = self.ready[0] if self.ready else None
-                if following is not None and self.shard_targets \
-                        and following.coming(self.learner.target_version) \
-                        and self.learner.target_kept_by_next_update():
-                    following = None             # its values come with it: nothing to compute
-                self.stats = self.targets.update(
-                    batch, following.batch if following is not None else None, next_q=given)
+            if self.shard_targets:
+                self.stats = self.learner.update(batch, next_q=self._given(held))
+            elif self.targets is not None:
+                following = self.ready[0].batch if self.ready else None
+                self.stats = self.targets.update(batch, following)
             else:
-                self.stats = self.learner.update(batch, next_q=given)
+                self.stats = self.learner.update(batch)
             self.update_seconds += time.monotonic() - computed
             self.update_cpu_seconds += time.thread_time() - cpu
             self._send_target()
@@ -305,27 +298,31 @@ class LearnerActor:
                 "targets_from_shards": self.from_shards, "targets_asked_again": self.asked_again,
                 "targets_ahead": self.targets.used if self.targets is not None else 0}
 
-    def _ask_again(self) -> None:
-        """The held batches whose target values are of an older target than the learner's (it
-        copied its target since they were rendered): their shards compute them again."""
+    def _ask_ahead(self, held: HeldBatch) -> None:
+        """Asks the shards for the current target's values of ``held`` (the batch trained on
+        now) and of the ``ASK_AHEAD`` batches after it, where not asked yet (or asked of an
+        older target: the learner copied its target since)."""
         if self.shard_targets:
             version = self.learner.target_version
-            self.asked_again += sum(held.ask(version) for held in self.ready)
+            for h in [held, *itertools.islice(self.ready, ASK_AHEAD)]:
+                if h.asked is not None and h.asked[0] != version:
+                    self.asked_again += 1
+                h.ask(version)
 
     def _given(self, held: HeldBatch):
-        """The batch's target values from the shards, if of the learner's current target (the
-        answers asked for at a copy awaited as long as computing them here takes, or
-        ``answer_wait``); else computed here."""
-        if not self.shard_targets:
-            return None
+        """The batch's target values from the shards, awaited as long as computing them here
+        takes (``answer_wait``: that long), else computed here."""
         wait = self.answer_wait if self.answer_wait is not None else self.own_target_s
         values = held.values(self.learner.target_version, wait=wait)
-        self.from_shards += values is not None
-        if values is None and not (self.targets is not None and self.targets.has(held.batch)):
-            started = time.monotonic()
-            values = self.learner.target_values(held.batch)
-            took = time.monotonic() - started
-            self.own_target_s = took if not self.own_target_s else 0.8 * self.own_target_s + 0.2 * took
+        if values is not None:
+            self.from_shards += 1
+            return values
+        if held.refused:
+            self._send_target(again=True)       # a shard without the target: restarted
+        started = time.monotonic()
+        values = self.learner.target_values(held.batch)
+        took = time.monotonic() - started
+        self.own_target_s = took if not self.own_target_s else 0.8 * self.own_target_s + 0.2 * took
         return values
 
     def checkpoint(self, counters: dict[str, int], name: str = "latest.pt") -> dict[str, int]:

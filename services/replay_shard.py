@@ -3,10 +3,11 @@ rate limiter (:class:`sagmcs.replay.RateLimiter`, DESIGN §4.1) that inserts and
 
 - every wait is bounded by a timeout: the call then returns ``None`` (sample) or ``False`` (insert)
   and the caller retries later, so nothing deadlocks on a small machine.
-- once the learner has sent its target network (``set_target``, at each target copy), every
-  sampled batch also carries that network's values of its next observations
-  (:class:`sagmcs.learning.targets.TargetNetwork`), computed here instead of in the learner;
-  ``target_values`` computes them again for batches the learner holds across a copy.
+- once the learner has sent its target network (``set_target``, at each target copy), the
+  shard computes that network's values of the next observations of the rows it sampled, as the
+  learner asks for them a batch or two before it trains on them (``target_values``, the rows
+  passed back by reference; :class:`sagmcs.learning.targets.TargetNetwork`): the learner's
+  update then skips that forward pass.
 
 The actor is an asyncio actor: a waiting insert never blocks a sample (or ``stats()``) and vice
 versa. Sampling itself (rendering observations) runs in the event loop, one call at a time.
@@ -22,14 +23,9 @@ from typing import Any
 import numpy as np
 import ray
 
-from sagmcs.learning.targets import TargetNetwork, with_values
-from sagmcs.replay import CompactReplay, RateLimiter, rows_of
+from sagmcs.learning.targets import TargetNetwork
+from sagmcs.replay import CompactReplay, RateLimiter
 from services.faults import FaultPoint
-from services.priority_thread import PriorityThread
-
-#: Priorities on a shard's torch thread: target loads, values the learner waits for, values of
-#: batches rendered ahead.
-LOAD, WAITED_FOR, AHEAD = 0, 1, 2
 
 
 def shard_capacity(cfg, num_shards: int, hidden_size: int) -> int:
@@ -109,27 +105,22 @@ class ReplayShard:
             self.limiter.sampled += int(batch_size)
             self.samples += 1
             cond.notify_all()
-        if self.targets is None:
-            return batch
-        # on the shard's one torch thread, off the event loop (inserts and stats go on
-        # meanwhile), a learner's batch at a time, so that the values the learner waits for
-        # (target_values) go in between; each block is tagged with the weights it was computed with
-        rows, step = rows_of(batch), self.cfg.learning.batch_size
-        pieces = await asyncio.gather(*[
-            self.torch_thread.run(AHEAD, self.targets.compute, batch, slice(i, i + step))
-            for i in range(0, rows, step)])
-        return with_values(batch, list(pieces))
+        return batch
 
     async def set_target(self, weights: dict, version: int) -> None:
-        """The learner's target network (weights and version) for the batches sampled next."""
+        """The learner's target network (weights and version), for the values asked for next."""
         if self.targets is None:
+            from concurrent.futures import ThreadPoolExecutor
+
             import torch
 
             from sagmcs.learning.allocator import keep_freed_memory
             keep_freed_memory()         # a forward pass a call: keep its blocks, as the learner does
             self.targets = TargetNetwork(self.cfg)
-            self.torch_thread = PriorityThread("targets", lambda: torch.set_num_threads(1))
-        await self.torch_thread.run(LOAD, self.targets.load, weights, version)
+            self.torch_thread = ThreadPoolExecutor(1, thread_name_prefix="targets",
+                                                   initializer=torch.set_num_threads, initargs=(1,))
+        await asyncio.get_running_loop().run_in_executor(
+            self.torch_thread, self.targets.load, weights, version)
         cond = self._condition()
         async with cond:
             self.target_loaded = max(self.target_loaded, int(version))
@@ -146,8 +137,9 @@ class ReplayShard:
         async with cond:
             if not await self._wait(lambda: self.target_loaded >= version, timeout):
                 return None
-        return await self.torch_thread.run(WAITED_FOR, self.targets.values_of, batch,
-                                           slice(int(start), int(stop)), int(version))
+        return await asyncio.get_running_loop().run_in_executor(
+            self.torch_thread, self.targets.values_of, batch, slice(int(start), int(stop)),
+            int(version))
 
     async def stats(self) -> dict[str, Any]:
         self.fault.tick()

@@ -24,13 +24,7 @@ def test_the_sources_of_a_batch_are_its_rows_in_order(rows, batches):
         assert all(s.shard == s.ref.replace("ref", "shard") for s in from_parts)
 
 
-def test_a_held_batch_gives_its_values_of_one_target_only():
-    q = np.ones((4, 2, 3), np.float32)
-    held = HeldBatch({"target_q": q, "target_version": np.full(4, 2, np.int64)})
-    assert held.coming(2) and not held.coming(3)
-    assert np.array_equal(held.values(2, wait=0.0).numpy(), q)
-    assert held.values(3, wait=0.0) is None
-    assert not held.ask(3)                          # no sources: nothing to ask
-    mixed = HeldBatch({"target_q": q, "target_version": np.array([2, 2, 3, 2])})
-    assert not mixed.coming(2) and mixed.values(2, wait=0.0) is None
-    assert HeldBatch({"obs": q}).version is None
+def test_a_held_batch_without_answers_or_sources_gives_nothing():
+    held = HeldBatch({"obs": np.zeros((4, 2))})
+    assert not held.coming(0) and not held.ask(0)          # no sources: nothing to ask
+    assert held.values(0, wait=0.0) is None and not held.refused
