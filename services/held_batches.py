@@ -1,6 +1,6 @@
 """The batches a learner holds (DESIGN §4.1, ``services.shard_targets``): it samples chunks of
 batches ahead; each held batch remembers which shard sampled which of its rows, so that the
-learner can ask those shards for the target network's values of them a batch or two before it
+learner can ask those shards for the target network's values of them a few batches before it
 trains on it (``ReplayShard.target_values``: the rows go by reference, only the values come
 back), and again for the new target after a target copy.
 

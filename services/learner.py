@@ -30,7 +30,7 @@ from services.held_batches import HeldBatch, Part, hold
 SKIP_SECONDS = 1.0
 #: Batches after the current one whose target values the learner asks the shards for, so that
 #: they are computed before it trains on them (``services.shard_targets``).
-ASK_AHEAD = 2
+ASK_AHEAD = 3
 #: The most bytes of rendered observations one chunk of batches may hold (it is a transfer through
 #: the object store, which ``services.launcher`` caps at 1 GB on a local cluster).
 CHUNK_BYTES = 64 * 1024 ** 2
@@ -244,7 +244,9 @@ class LearnerActor:
         collected, so that the batch after is always at hand (for :class:`TargetPrefetch`), and the
         calls for the one after that are issued at once: they render while the chunk trains.
         None when nothing is left and the shards could not serve a whole chunk in time."""
-        if len(self.ready) <= 1:
+        # (with the shards' target values, while ASK_AHEAD are left: its first batches are
+        # asked for as early as the others)
+        if len(self.ready) <= (ASK_AHEAD if self.shard_targets else 1):
             rows = batch_size * self.chunk
             calls = self.next if self.next is not None else self._issue(rows)
             self.next = None

@@ -5,7 +5,7 @@ rate limiter (:class:`sagmcs.replay.RateLimiter`, DESIGN §4.1) that inserts and
   and the caller retries later, so nothing deadlocks on a small machine.
 - once the learner has sent its target network (``set_target``, at each target copy), the
   shard computes that network's values of the next observations of the rows it sampled, as the
-  learner asks for them a batch or two before it trains on them (``target_values``, the rows
+  learner asks for them three batches before it trains on them (``target_values``, the rows
   passed back by reference; :class:`sagmcs.learning.targets.TargetNetwork`): the learner's
   update then skips that forward pass.
 
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import sys
 import time
 from typing import Any
 
@@ -26,6 +27,9 @@ import ray
 from sagmcs.learning.targets import TargetNetwork
 from sagmcs.replay import CompactReplay, RateLimiter
 from services.faults import FaultPoint
+
+#: The shard process's GIL switch interval (Python's default: 5 ms).
+GIL_SWITCH_S = 0.0002
 
 
 def shard_capacity(cfg, num_shards: int, hidden_size: int) -> int:
@@ -51,6 +55,9 @@ class ReplayShard:
                  samples_per_insert: float, error_buffer: float, seed: int = 0):
         import torch
         torch.set_num_threads(1)
+        # the torch thread's forward passes are many small ops, each taking the GIL back from the
+        # event loop's Python (rendering, inserts): hand it over sooner than every 5 ms
+        sys.setswitchinterval(GIL_SWITCH_S)
         self.index = int(index)
         self.cfg = cfg
         self.replay = CompactReplay(cfg.env, capacity_steps, hidden_size,

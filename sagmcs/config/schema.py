@@ -301,7 +301,7 @@ class ServicesConfig:
     values; not across a target copy)."""
     shard_targets: bool = True
     """Replay shards compute the target network's values of the rows they sampled, from the target
-    weights a CPU learner sends them at each copy, as the learner asks for them two batches before
+    weights a CPU learner sends them at each copy, as the learner asks for them three batches before
     it trains on them; its update skips that forward pass. Values of an older target are never
     used, and ones not in by the time the learner could compute them itself are not awaited."""
     metrics_port: int = 9100
