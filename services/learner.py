@@ -10,7 +10,6 @@ The weights version is the number of updates the weights have seen, as in the se
 
 from __future__ import annotations
 
-import itertools
 import os
 import time
 from collections import deque
@@ -21,16 +20,13 @@ import numpy as np
 import ray
 
 from sagmcs.learning.learner import make_learner
+from sagmcs.learning.targets import given_target_values, strip_target_values
 from sagmcs.replay import deal_batches, full_obs_bytes_per_step
 from sagmcs.train import checkpoint as ckpt
 from services.faults import FaultPoint
-from services.held_batches import HeldBatch, Part, hold
 
 #: Seconds a shard that failed to answer (empty, rate limited, dead) is left out of the split.
 SKIP_SECONDS = 1.0
-#: Batches after the current one whose target values the learner asks the shards for, so that
-#: they are computed before it trains on them (``services.shard_targets``).
-ASK_AHEAD = 3
 #: The most bytes of rendered observations one chunk of batches may hold (it is a transfer through
 #: the object store, which ``services.launcher`` caps at 1 GB on a local cluster).
 CHUNK_BYTES = 64 * 1024 ** 2
@@ -67,13 +63,13 @@ class TargetPrefetch:
         self.ahead: tuple[dict, Any] | None = None        # (batch, future of its target values)
         self.used = 0                                        # updates that got them ahead
 
-    def update(self, batch: dict[str, Any], following: dict[str, Any] | None) -> dict[str, float]:
+    def update(self, batch: dict[str, Any], following: dict[str, Any] | None,
+               next_q=None) -> dict[str, float]:
         """``learner.update(batch)``; ``following``: the batch after, to compute ahead (None:
-        none)."""
-        next_q = None
+        not needed); ``next_q``: the batch's target values when they came with it."""
         if self.ahead is not None:
             values = self.ahead[1].result()         # never left running beside an update
-            if self.ahead[0] is batch:
+            if self.ahead[0] is batch and next_q is None:
                 next_q = values
                 self.used += 1
         self.ahead = None
@@ -87,7 +83,7 @@ class LearnerActor:
     def __init__(self, cfg, run_dir: str, store, shards: list, publish_every: int = 8,
                  resume: bool = False, sample_timeout: float = 0.5, version_floor: int = 0,
                  threads: int = 0, helper_cpus: tuple[int, ...] | None = None,
-                 shard_targets: bool = False, answer_wait: float | None = None):
+                 shard_targets: bool = False):
         import torch
         torch.set_num_threads(threads or cfg.services.learner_threads or os.cpu_count() or 1)
         self.cfg = cfg
@@ -121,19 +117,15 @@ class LearnerActor:
         self.wait_seconds = self.update_seconds = 0.0     # waiting for batches / in updates
         self.update_cpu_seconds = 0.0       # the CPU time of this thread in updates
         self.fault = FaultPoint("learner")
-        # the shards compute the target values of what they sampled (sagmcs.learning.targets),
-        # else a thread of this process may, on a core the learner does not use
-        self.shard_targets = bool(shard_targets) and hasattr(self.learner, "target_weights")
         self.targets = TargetPrefetch(self.learner, helper_cpus) \
-            if helper_cpus and cfg.services.prefetch_targets and not self.shard_targets \
-            and hasattr(self.learner, "target_values") else None
+            if helper_cpus and cfg.services.prefetch_targets and hasattr(self.learner, "target_values") \
+            else None
         self.pending = None           # (the store's set call, its version) not yet answered
         self.publish()
+        # the shards compute the target values of what they render (sagmcs.learning.targets)
+        self.shard_targets = bool(shard_targets) and hasattr(self.learner, "target_weights")
         self.sent_target: int | None = None       # the target version the shards were sent
         self.from_shards = 0                      # updates that used the shards' values
-        self.asked_again = 0                      # held batches whose values were asked again
-        self.answer_wait = answer_wait            # None: as long as computing them here takes
-        self.own_target_s = 0.0                   # how long that takes (a moving average)
         self._send_target(wait=True)
 
     # ------------------------------------------------------------------ plumbing
@@ -205,10 +197,10 @@ class LearnerActor:
         return [(i, n, self.shards[i].sample.remote(n, self.sample_timeout))
                 for i, n in zip(active, split(total, len(active))) if n > 0]
 
-    def _collect(self, calls) -> tuple[list[dict[str, Any]] | None, list[Part]]:
+    def _collect(self, calls) -> list[dict[str, Any]] | None:
         """The calls' answers (a second round on the shards that answered for the rows of those
-        that did not) and where they are; None when rows are missing."""
-        parts, sources, missing, good = [], [], 0, []
+        that did not); None when rows are missing."""
+        parts, missing, good = [], 0, []
         for i, n, ref in calls:
             try:
                 part = ray.get(ref, timeout=self.sample_timeout + 30.0)
@@ -219,7 +211,6 @@ class LearnerActor:
                 self.skip_until[i] = time.monotonic() + SKIP_SECONDS
             else:
                 parts.append(part)
-                sources.append(Part(self.shards[i], ref, n))
                 good.append(i)
         if missing and good:      # a second round on the shards that answered
             bad = [i for i in range(len(self.shards)) if i not in good]
@@ -232,30 +223,30 @@ class LearnerActor:
                     self.skip_until[i] = time.monotonic() + SKIP_SECONDS
                 else:
                     parts.append(part)
-                    sources.append(Part(self.shards[i], ref, n))
                     missing -= n
         if missing:
             self.sample_failures += 1
-            return None, []
-        return parts, sources
+            return None
+        if self.shard_targets and not all("target_q" in p for p in parts):
+            parts = [strip_target_values(p) for p in parts]     # a shard without the target:
+            self._send_target(again=True)                        # restarted, send it again
+        return parts
 
-    def _next_batch(self, batch_size: int) -> HeldBatch | None:
+    def _next_batch(self, batch_size: int) -> dict[str, Any] | None:
         """The next batch of the current chunk. At its last batch the prefetched chunk is
         collected, so that the batch after is always at hand (for :class:`TargetPrefetch`), and the
         calls for the one after that are issued at once: they render while the chunk trains.
         None when nothing is left and the shards could not serve a whole chunk in time."""
-        # (with the shards' target values, while ASK_AHEAD are left: its first batches are
-        # asked for as early as the others)
-        if len(self.ready) <= (ASK_AHEAD if self.shard_targets else 1):
+        if len(self.ready) <= 1:
             rows = batch_size * self.chunk
             calls = self.next if self.next is not None else self._issue(rows)
             self.next = None
             waited = time.monotonic()
-            answers, parts = self._collect(calls)
+            answers = self._collect(calls)
             self.next = self._issue(rows)
             self.wait_seconds += time.monotonic() - waited
             if answers is not None:
-                self.ready.extend(hold(parts, deal_batches(answers, self.chunk)))
+                self.ready.extend(deal_batches(answers, self.chunk))
         return self.ready.popleft() if self.ready else None
 
     # ------------------------------------------------------------------ training
@@ -267,19 +258,20 @@ class LearnerActor:
         batch_size = self.cfg.learning.batch_size
         done, lags = 0, []
         while done < max_updates and time.monotonic() - started < max_seconds:
-            held = self._next_batch(batch_size)
-            if held is None:
+            batch = self._next_batch(batch_size)
+            if batch is None:
                 break
-            self._ask_ahead(held)
             computed, cpu = time.monotonic(), time.thread_time()
-            batch = held.batch
-            if self.shard_targets:
-                self.stats = self.learner.update(batch, next_q=self._given(held))
-            elif self.targets is not None:
-                following = self.ready[0].batch if self.ready else None
-                self.stats = self.targets.update(batch, following)
+            given = self._given(batch)
+            self.from_shards += given is not None
+            if self.targets is not None:
+                following = self.ready[0] if self.ready else None
+                if following is not None and self._given(following) is not None \
+                        and self.learner.target_kept_by_next_update():
+                    following = None             # its values come with it: nothing to compute
+                self.stats = self.targets.update(batch, following, next_q=given)
             else:
-                self.stats = self.learner.update(batch)
+                self.stats = self.learner.update(batch, next_q=given)
             self.update_seconds += time.monotonic() - computed
             self.update_cpu_seconds += time.thread_time() - cpu
             self._send_target()
@@ -297,35 +289,14 @@ class LearnerActor:
                 "sample_failures": self.sample_failures, "seconds": time.monotonic() - started,
                 "wait_seconds": self.wait_seconds, "update_seconds": self.update_seconds,
                 "update_cpu_seconds": self.update_cpu_seconds,
-                "targets_from_shards": self.from_shards, "targets_asked_again": self.asked_again,
+                "targets_from_shards": self.from_shards,
                 "targets_ahead": self.targets.used if self.targets is not None else 0}
 
-    def _ask_ahead(self, held: HeldBatch) -> None:
-        """Asks the shards for the current target's values of ``held`` (the batch trained on
-        now) and of the ``ASK_AHEAD`` batches after it, where not asked yet (or asked of an
-        older target: the learner copied its target since)."""
-        if self.shard_targets:
-            version = self.learner.target_version
-            for h in [held, *itertools.islice(self.ready, ASK_AHEAD)]:
-                if h.asked is not None and h.asked[0] != version:
-                    self.asked_again += 1
-                h.ask(version)
-
-    def _given(self, held: HeldBatch):
-        """The batch's target values from the shards, awaited as long as computing them here
-        takes (``answer_wait``: that long), else computed here."""
-        wait = self.answer_wait if self.answer_wait is not None else self.own_target_s
-        values = held.values(self.learner.target_version, wait=wait)
-        if values is not None:
-            self.from_shards += 1
-            return values
-        if held.refused:
-            self._send_target(again=True)       # a shard without the target: restarted
-        started = time.monotonic()
-        values = self.learner.target_values(held.batch)
-        took = time.monotonic() - started
-        self.own_target_s = took if not self.own_target_s else 0.8 * self.own_target_s + 0.2 * took
-        return values
+    def _given(self, batch: dict[str, Any]):
+        """The batch's target values from the shards, if of the learner's current target."""
+        if not self.shard_targets:
+            return None
+        return given_target_values(batch, self.learner.target_version)
 
     def checkpoint(self, counters: dict[str, int], name: str = "latest.pt") -> dict[str, int]:
         """Writes ``checkpoints/<name>``; returns the counters written (the learner's own updates

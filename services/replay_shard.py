@@ -3,11 +3,9 @@ rate limiter (:class:`sagmcs.replay.RateLimiter`, DESIGN §4.1) that inserts and
 
 - every wait is bounded by a timeout: the call then returns ``None`` (sample) or ``False`` (insert)
   and the caller retries later, so nothing deadlocks on a small machine.
-- once the learner has sent its target network (``set_target``, at each target copy), the
-  shard computes that network's values of the next observations of the rows it sampled, as the
-  learner asks for them three batches before it trains on them (``target_values``, the rows
-  passed back by reference; :class:`sagmcs.learning.targets.TargetNetwork`): the learner's
-  update then skips that forward pass.
+- once the learner has sent its target network (``set_target``, at each target copy), every
+  sampled batch also carries that network's values of its next observations
+  (:class:`sagmcs.learning.targets.TargetNetwork`), computed here instead of in the learner.
 
 The actor is an asyncio actor: a waiting insert never blocks a sample (or ``stats()``) and vice
 versa. Sampling itself (rendering observations) runs in the event loop, one call at a time.
@@ -24,7 +22,6 @@ from typing import Any
 import numpy as np
 import ray
 
-from sagmcs.learning.targets import TargetNetwork
 from sagmcs.replay import CompactReplay, RateLimiter
 from services.faults import FaultPoint
 
@@ -55,8 +52,8 @@ class ReplayShard:
                  samples_per_insert: float, error_buffer: float, seed: int = 0):
         import torch
         torch.set_num_threads(1)
-        # the torch thread's forward passes are many small ops, each taking the GIL back from the
-        # event loop's Python (rendering, inserts): hand it over sooner than every 5 ms
+        # the torch thread's forward passes are many ops, each taking the GIL back from the event
+        # loop's Python (rendering, inserts): hand it over sooner than every 5 ms
         sys.setswitchinterval(GIL_SWITCH_S)
         self.index = int(index)
         self.cfg = cfg
@@ -70,7 +67,6 @@ class ReplayShard:
         self.fault = FaultPoint("shard")
         self.targets = None             # a TargetNetwork once the learner has sent one
         self.torch_thread = None        # the one thread that loads it and computes with it
-        self.target_loaded = -1         # the newest target version loaded
 
     def _condition(self) -> asyncio.Condition:
         if self.cond is None:
@@ -112,41 +108,28 @@ class ReplayShard:
             self.limiter.sampled += int(batch_size)
             self.samples += 1
             cond.notify_all()
-        return batch
+        if self.targets is None:
+            return batch
+        # on the shard's one torch thread, off the event loop (inserts and stats go on meanwhile)
+        # and in call order with the loads, so a batch's version is the weights it was computed with
+        return await asyncio.get_running_loop().run_in_executor(
+            self.torch_thread, self.targets.annotate, batch)
 
     async def set_target(self, weights: dict, version: int) -> None:
-        """The learner's target network (weights and version), for the values asked for next."""
+        """The learner's target network (weights and version) for the batches sampled next."""
         if self.targets is None:
             from concurrent.futures import ThreadPoolExecutor
 
             import torch
 
             from sagmcs.learning.allocator import keep_freed_memory
+            from sagmcs.learning.targets import TargetNetwork
             keep_freed_memory()         # a forward pass a call: keep its blocks, as the learner does
             self.targets = TargetNetwork(self.cfg)
             self.torch_thread = ThreadPoolExecutor(1, thread_name_prefix="targets",
                                                    initializer=torch.set_num_threads, initargs=(1,))
         await asyncio.get_running_loop().run_in_executor(
             self.torch_thread, self.targets.load, weights, version)
-        cond = self._condition()
-        async with cond:
-            self.target_loaded = max(self.target_loaded, int(version))
-            cond.notify_all()
-
-    async def target_values(self, batch: dict[str, Any], start: int, stop: int, version: int,
-                            timeout: float = 1.0) -> np.ndarray | None:
-        """The target values of rows ``start:stop`` of ``batch`` (one this shard sampled, passed
-        back by reference) under target ``version``; None when this shard does not have that
-        version (restarted, or a newer one came; the learner then computes them). Calls with
-        arguments to fetch may start out of order: one asked right after a ``set_target`` waits
-        (up to ``timeout`` s) for that target to be loaded."""
-        cond = self._condition()
-        async with cond:
-            if not await self._wait(lambda: self.target_loaded >= version, timeout):
-                return None
-        return await asyncio.get_running_loop().run_in_executor(
-            self.torch_thread, self.targets.values_of, batch, slice(int(start), int(stop)),
-            int(version))
 
     async def stats(self) -> dict[str, Any]:
         self.fault.tick()

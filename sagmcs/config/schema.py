@@ -296,14 +296,12 @@ class ServicesConfig:
     its own and every other component to the rest (no pinning with fewer than 2 cores, or none
     left); elsewhere Ray places the processes."""
     prefetch_targets: bool = True
-    """Without ``shard_targets``, with pinned cores: the learner computes the next batch's
-    target-network values on a thread on the other components' cores while it updates (the same
-    values; not across a target copy)."""
+    """With pinned cores, the learner computes the next batch's target-network values on a thread
+    on the other components' cores while it updates (the same values; not across a target copy)."""
     shard_targets: bool = True
-    """Replay shards compute the target network's values of the rows they sampled, from the target
-    weights a CPU learner sends them at each copy, as the learner asks for them three batches before
-    it trains on them; its update skips that forward pass. Values of an older target are never
-    used, and ones not in by the time the learner could compute them itself are not awaited."""
+    """Replay shards compute the target network's values of the batches they render, from the
+    target weights a CPU learner sends them at each copy; its update skips that forward pass.
+    Values of an older target are never used (the learner computes those)."""
     metrics_port: int = 9100
     """Prometheus endpoint port."""
     grpc_port: int = 50051

@@ -1,5 +1,5 @@
 """sagmcs.learning.targets: the target network's values computed outside the learner (as a
-replay shard does) give the learner's own updates, and only for the target version asked."""
+replay shard does) give the learner's own updates, and are used only for its current target."""
 
 import numpy as np
 import torch
@@ -7,7 +7,8 @@ import torch
 from sagmcs.bench import _sample_batch_source
 from sagmcs.config import load_config
 from sagmcs.learning.learner import make_learner
-from sagmcs.learning.targets import TargetNetwork
+from sagmcs.learning.targets import TargetNetwork, given_target_values, strip_target_values
+from sagmcs.replay import concat_batches, deal_batches
 
 
 def _batches(cfg, n):
@@ -20,12 +21,13 @@ def test_values_computed_outside_are_the_learners_own():
     learner = make_learner(cfg)
     batch, = _batches(cfg, 1)
     targets = TargetNetwork(cfg)
-    assert targets.values_of(batch, slice(None), 0) is None      # nothing sent yet
+    assert targets.annotate(batch) is batch           # nothing sent yet: nothing added
     targets.load(learner.target_weights(), learner.target_version)
-    values = targets.values_of(batch, slice(None), 0)
-    assert values.shape[0] == cfg.learning.batch_size
-    assert torch.equal(torch.from_numpy(values), learner.target_values(batch))
-    assert targets.values_of(batch, slice(None), 1) is None      # not the version it holds
+    annotated = targets.annotate(batch)
+    assert (annotated["target_version"] == 0).all()
+    assert annotated["target_version"].shape == (cfg.learning.batch_size,)
+    assert torch.equal(given_target_values(annotated, 0), learner.target_values(batch))
+    assert strip_target_values(annotated).keys() == batch.keys()
 
 
 def test_updates_with_values_from_outside_equal_the_learners_alone_across_target_copies():
@@ -35,31 +37,35 @@ def test_updates_with_values_from_outside_equal_the_learners_alone_across_target
     alone = make_learner(cfg)
     torch.manual_seed(0)
     helped = make_learner(cfg)
-    targets = TargetNetwork(cfg)
+    targets, used = TargetNetwork(cfg), 0
     for batch in batches:
         if targets.version != helped.target_version:     # the learner sends each new target
             targets.load(helped.target_weights(), helped.target_version)
-        given = torch.from_numpy(targets.values_of(batch, slice(None), helped.target_version))
+        given = given_target_values(targets.annotate(batch), helped.target_version)
+        used += given is not None
         assert alone.update(batch) == helped.update(batch, next_q=given)
-    assert helped.target_version == 2
+    assert used == 8 and helped.target_version == 2
     mine, theirs = alone.state_dict(), helped.state_dict()
     for key in ("model", "target"):
         for name, value in mine[key].items():
             assert torch.equal(value, theirs[key][name]), (key, name)
 
 
-def test_the_values_of_some_rows_are_those_rows_values_of_the_whole_batch():
-    cfg = load_config("tiny", ["learning.target_update_interval=1"])
+def test_values_of_another_target_or_of_some_rows_only_are_not_used():
+    cfg = load_config("tiny")
     learner = make_learner(cfg)
-    batch, other = _batches(cfg, 2)
+    one, two = _batches(cfg, 2)
     targets = TargetNetwork(cfg)
     targets.load(learner.target_weights(), 0)
-    before = targets.values_of(batch, slice(None), 0)
-    learner.update(other)                               # a copy: target 1 differs from target 0
+    old = targets.annotate(one)
     targets.load(learner.target_weights(), 1)
-    assert targets.values_of(batch, slice(1, None, 3), 0) is None      # not the loaded version
-    rows = slice(1, None, 3)
-    some = targets.values_of(batch, rows, 1)
-    # (of fewer rows than the whole batch: equal up to float rounding, not bit for bit)
-    assert np.allclose(some, learner.target_values(batch).numpy()[rows], rtol=1e-5, atol=1e-6)
-    assert not np.allclose(some, before[rows])
+    new = targets.annotate(two)
+    assert given_target_values(old, 1) is None and given_target_values(new, 1) is not None
+    assert given_target_values(one, 0) is None                  # a batch without values
+    mixed = concat_batches([old, new])
+    assert given_target_values(mixed, 1) is None and given_target_values(mixed, 0) is None
+    # rows dealt into batches keep their own versions and values
+    first, second = deal_batches([old, new], 2)
+    half = old["target_version"].shape[0] // 2
+    assert (first["target_version"][:half] == 0).all() and (first["target_version"][half:] == 1).all()
+    assert np.array_equal(second["target_q"][:half], old["target_q"][half:])

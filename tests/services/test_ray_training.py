@@ -346,8 +346,9 @@ def test_the_learner_trains_on_a_chunk_of_batches_per_sample_call(cluster, tmp_p
         for handle in (learner, store, shard):
             ray.kill(handle)
 
-@pytest.mark.parametrize("interval", [1000, 3])
-def test_the_shards_compute_the_target_values_the_learner_trains_on(cluster, tmp_path, interval):
+@pytest.mark.parametrize("interval, least, most", [(1000, 8, 8), (3, 3, 7)])
+def test_the_shards_compute_the_target_values_the_learner_trains_on(cluster, tmp_path, interval,
+                                                                    least, most):
     from services.learner import LearnerActor
     from services.rollout import WeightsStore
     cfg = quick_cfg("services.sample_batches=4", "services.num_shards=1",
@@ -355,24 +356,18 @@ def test_the_shards_compute_the_target_values_the_learner_trains_on(cluster, tmp
     episodes, hidden = _episodes(cfg)
     shard = ReplayShard.remote(cfg, 0, 400, hidden, 33, 100.0, 1e6)
     store = WeightsStore.remote()
-    # (answer_wait: the shard's answers are awaited, however long it takes)
-    learner = LearnerActor.remote(cfg, str(tmp_path), store, [shard], shard_targets=True,
-                                  answer_wait=30.0)
+    learner = LearnerActor.remote(cfg, str(tmp_path), store, [shard], shard_targets=True)
     try:
         for _ in range(2):
             assert ray.get(shard.insert.remote(episodes, 1.0)) is True
         out = ray.get(learner.train.remote(8, 60.0))
         assert out["done"] == 8 and out["sample_failures"] == 0
-        assert out["targets_from_shards"] == 8
-        # with a target copy every 3 updates, batches asked for ahead with the old target were
-        # asked for again with the new one
-        assert (out["targets_asked_again"] > 0) == (interval == 3)
-        sampled = shard.sample.remote(4, 1.0)
-        version = 8 // interval                     # the learner's target now
-        values = ray.get(shard.target_values.remote(sampled, 1, 3, version))
-        assert values.shape[0] == 2 and np.isfinite(values).all()
-        if version > 0:
-            assert ray.get(shard.target_values.remote(sampled, 1, 3, version - 1)) is None
+        # with a target copy every 3 updates, the 4th update's batch (of the first chunk, made
+        # with target 0) is of an older target than the learner's: it computes that one itself
+        assert least <= out["targets_from_shards"] <= most
+        batch = ray.get(shard.sample.remote(4, 1.0))
+        assert (batch["target_version"] == 8 // interval).all()
+        assert batch["target_q"].shape[0] == 4 and np.isfinite(batch["target_q"]).all()
     finally:
         for handle in (learner, store, shard):
             ray.kill(handle)
