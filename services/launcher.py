@@ -29,7 +29,7 @@ from sagmcs.train.loop import Counters, TrainingLoop
 from sagmcs.train.rundir import RunDir
 from sagmcs.train.serial import with_episodes
 from services.driver import DistributedResult, Driver, Service
-from services.placement import CorePlan, learner_threads, plan_cores
+from services.placement import LEARNER_NICE, CorePlan, learner_threads, plan_cores
 from services.supervision import Component, TrainingFailed
 
 #: Object store cap of a local cluster (DESIGN §4.6).
@@ -185,7 +185,8 @@ def build_service(cfg: Config, run: RunDir, resume: bool, plan: CorePlan | None 
         max(1, round(cfg.updates_per_episode)),
         resume or run.latest_checkpoint() is not None,     # a re-created learner resumes
         version_floor=floor[0], threads=threads, helper_cpus=others,
-        shard_targets=cfg.services.shard_targets and gpus == 0), mine)
+        shard_targets=cfg.services.shard_targets and gpus == 0), mine,
+        LEARNER_NICE if plan else None)
     actors = [Component(f"rollout-{i}", lambda i=i: RolloutActor.remote(cfg, i), others)
               for i in range(cfg.services.num_actors)]
     service = Service(store, shards, learner, actors,

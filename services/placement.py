@@ -6,6 +6,7 @@ actors, shards and evaluator never land on the learner's core and stall its upda
     plan = plan_cores(cfg)                   # None: several nodes, or too few cores to split
     threads = learner_threads(cfg, plan)     # torch threads for the learner
     pin(pid, plan.learner)                   # each component's process, again after a restart
+    renice(pid, LEARNER_NICE)                # the learner's, at the others' priority
 
 The driver pins the processes by pid (every thread of them; threads started later inherit it).
 """
@@ -26,6 +27,12 @@ class CorePlan:
     """The learner's cores."""
     others: tuple[int, ...]
     """The cores of the rollout actors, replay shards and evaluator."""
+
+
+#: The learner's niceness on its own cores. Ray starts its workers at 15, below the raylet, GCS,
+#: driver and the worker's own io thread (0), which then take the learner's core whenever they
+#: wake (``docs/benchmarks.md``: its thread ran 89 % of its update time, 95 % at 0).
+LEARNER_NICE = 0
 
 
 def split_cores(cpus: list[int], num_actors: int, learner_threads: int = 0) -> CorePlan | None:
@@ -79,4 +86,24 @@ def pin(pid: int | None, cpus: tuple[int, ...]) -> bool:
     return moved
 
 
-__all__ = ["CorePlan", "learner_threads", "pin", "plan_cores", "split_cores"]
+def renice(pid: int | None, nice: int) -> bool:
+    """Every thread of process ``pid`` at niceness ``nice``; False when it is gone or may not be
+    (raising a priority needs CAP_SYS_NICE: then it stays as it was)."""
+    if pid is None:
+        return False
+    try:
+        tids = [int(t) for t in os.listdir(Path("/proc") / str(pid) / "task")]
+    except OSError:
+        return False
+    done = False
+    for tid in tids:
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, int(nice))
+            done = True
+        except OSError:          # the thread ended meanwhile, or not permitted
+            pass
+    return done
+
+
+__all__ = ["CorePlan", "LEARNER_NICE", "learner_threads", "pin", "plan_cores", "renice",
+           "split_cores"]

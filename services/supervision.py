@@ -9,7 +9,7 @@ from typing import Any, Callable
 import ray
 
 from sagmcs.train.loop import Counters
-from services.placement import pin
+from services.placement import pin, renice
 
 #: Errors that mean "the actor died" (or is restarting) for a call.
 ACTOR_ERRORS = (ray.exceptions.RayActorError,)
@@ -31,10 +31,13 @@ class TaskFailed(Exception):
 class Component:
     """One supervised actor: its handle, last known pid, restarts and consecutive failures."""
 
-    def __init__(self, name: str, make: Callable[[], Any], cpus: tuple[int, ...] | None = None):
+    def __init__(self, name: str, make: Callable[[], Any], cpus: tuple[int, ...] | None = None,
+                 nice: int | None = None):
         self.name, self.make = name, make
         self.cpus = cpus
         """Cores its process is pinned to, again whenever a new pid shows (None: not pinned)."""
+        self.nice = nice
+        """Niceness its process is set to, again whenever a new pid shows (None: Ray's)."""
         self.handle = make()
         self.pid: int | None = None
         self.restarts = 0
@@ -47,6 +50,8 @@ class Component:
             self.restarts += 1          # restarted by Ray between two calls of ours
         if pid is not None and pid != self.pid and self.cpus:
             pin(pid, self.cpus)
+        if pid is not None and pid != self.pid and self.nice is not None:
+            renice(pid, self.nice)
         if pid is not None:
             self.pid = pid
         self.failures = 0

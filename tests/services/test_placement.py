@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from services.placement import CorePlan, learner_threads, pin, split_cores
+from services.placement import CorePlan, learner_threads, pin, renice, split_cores
 from sagmcs.config import load_config
 
 needs_two_cores = pytest.mark.skipif(
@@ -63,3 +63,25 @@ def test_pin_moves_every_thread_of_a_running_process():
     assert not pin(child.pid, (0,))            # gone
     assert not pin(None, (0,))
 
+
+
+def test_renice_sets_every_thread_of_a_process_where_permitted():
+    child = subprocess.Popen([sys.executable, "-c", "import os, threading, time; os.nice(10); "
+                              "threading.Thread(target=time.sleep, args=(30,)).start(); "
+                              "print('ready', flush=True); time.sleep(30)"],
+                             stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline().strip() == "ready"
+        tids = [int(t) for t in os.listdir(f"/proc/{child.pid}/task")]
+        assert len(tids) >= 2 and {os.getpriority(os.PRIO_PROCESS, t) for t in tids} == {10}
+        done = renice(child.pid, 5)                 # raising a priority needs CAP_SYS_NICE
+        if os.geteuid() == 0:
+            assert done
+        expected = 5 if done else 10
+        assert {os.getpriority(os.PRIO_PROCESS, t) for t in tids} == {expected}
+        assert renice(child.pid, 12) is True        # lowering one is always allowed
+        assert {os.getpriority(os.PRIO_PROCESS, t) for t in tids} == {12}
+    finally:
+        child.kill()
+        child.wait()
+    assert renice(child.pid, 0) is False and renice(None, 0) is False    # gone: nothing to set
