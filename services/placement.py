@@ -70,25 +70,17 @@ def learner_threads(cfg, plan: CorePlan | None) -> int:
 
 def pin(pid: int | None, cpus: tuple[int, ...]) -> bool:
     """Every thread of process ``pid`` onto ``cpus``; False when it is gone or may not be moved."""
-    if pid is None:
-        return False
-    try:
-        tids = [int(t) for t in os.listdir(Path("/proc") / str(pid) / "task")]
-    except OSError:
-        return False
-    moved = False
-    for tid in tids:
-        try:
-            os.sched_setaffinity(tid, cpus)
-            moved = True
-        except OSError:          # the thread ended meanwhile, or not ours to move
-            pass
-    return moved
+    return _each_thread(pid, lambda tid: os.sched_setaffinity(tid, cpus))
 
 
 def renice(pid: int | None, nice: int) -> bool:
     """Every thread of process ``pid`` at niceness ``nice``; False when it is gone or may not be
     (raising a priority needs CAP_SYS_NICE: then it stays as it was)."""
+    return _each_thread(pid, lambda tid: os.setpriority(os.PRIO_PROCESS, tid, int(nice)))
+
+
+def _each_thread(pid: int | None, apply) -> bool:
+    """``apply(tid)`` for every thread of process ``pid``; True when it worked for one at least."""
     if pid is None:
         return False
     try:
@@ -98,9 +90,9 @@ def renice(pid: int | None, nice: int) -> bool:
     done = False
     for tid in tids:
         try:
-            os.setpriority(os.PRIO_PROCESS, tid, int(nice))
+            apply(tid)
             done = True
-        except OSError:          # the thread ended meanwhile, or not permitted
+        except OSError:          # the thread ended meanwhile, or not ours to change
             pass
     return done
 
