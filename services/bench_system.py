@@ -54,8 +54,9 @@ class _Rows:
             out["learner_busy"] = busy / window
             ran = last.get("learner_update_cpu_s", 0.0) - mid.get("learner_update_cpu_s", 0.0)
             out["learner_cpu_share"] = ran / busy if busy > 0 else None
-            given = last.get("learner_targets_from_shards", 0) - mid.get("learner_targets_from_shards", 0)
-            out["targets_from_shards"] = given / updates if updates > 0 else None
+            for key in ("targets_from_shards", "targets_ahead"):     # shares of the updates
+                given = last.get(f"learner_{key}", 0) - mid.get(f"learner_{key}", 0)
+                out[key] = given / updates if updates > 0 else None
         return out
 
 

@@ -69,7 +69,8 @@ class Driver:
         self.replay_size: dict[str, int] = {}
         self.lags: list[float] = []
         self.learner_time = {"learner_wait_s": 0.0, "learner_update_s": 0.0,
-                             "learner_update_cpu_s": 0.0, "learner_targets_from_shards": 0}
+                             "learner_update_cpu_s": 0.0, "learner_targets_from_shards": 0,
+                             "learner_targets_ahead": 0}
         self.last_stats = time.monotonic()
 
     # ------------------------------------------------------------------ submitting work
@@ -171,7 +172,10 @@ class Driver:
                              # processes had its core)
                              "learner_update_cpu_s": out["update_cpu_seconds"],
                              # updates whose target values came from the replay shards
-                             "learner_targets_from_shards": out["targets_from_shards"]}
+                             "learner_targets_from_shards": out["targets_from_shards"],
+                             # updates whose target values the learner's prefetch thread
+                             # computed during the update before
+                             "learner_targets_ahead": out["targets_ahead"]}
         if self.exporter is not None:
             self.exporter.update_from_training({
                 "updates": self.counters.updates, "policy_lag": out["policy_lag"],

@@ -70,33 +70,33 @@ def concat_batches(parts: list[dict[str, Any]]) -> dict[str, Any]:
 
 def deal_batches(parts: list[dict[str, Any]], batches: int) -> list[dict[str, Any]]:
     """``batches`` batches of the rows of ``parts`` (e.g. the parts a chunk was sampled in from
-    several replay shards): batch j joins block j of every part (:func:`block`), so that each
+    several replay shards): batch j joins block j of every part (:func:`_block`), so that each
     holds rows of every part alike, in contiguous arrays (one copy; a single part's blocks are
     views of it). ``batches`` = 1 gives the parts joined."""
     if isinstance(batches, bool) or int(batches) != batches or batches < 1:
         raise ValueError(f"batches: expected an integer >= 1, got {batches!r}")
-    return [concat_batches([take_rows(p, block(rows_of(p), int(batches), j)) for p in parts])
+    return [concat_batches([_take_rows(p, _block(_rows_of(p), int(batches), j)) for p in parts])
             for j in range(int(batches))]
 
 
-def block(rows: int, batches: int, j: int) -> slice:
+def _block(rows: int, batches: int, j: int) -> slice:
     """The rows of a part of ``rows`` rows that :func:`deal_batches` gives batch ``j``."""
     return slice(j * rows // batches, (j + 1) * rows // batches)
 
 
-def rows_of(batch: dict[str, Any]) -> int:
+def _rows_of(batch: dict[str, Any]) -> int:
     """The number of rows of a sampled batch (the length of its arrays)."""
     for value in batch.values():
         if isinstance(value, dict):
-            return rows_of(value)
+            return _rows_of(value)
         if value is not None:
             return len(value)
     raise ValueError("rows_of: a batch without arrays")
 
 
-def take_rows(batch: dict[str, Any], rows) -> dict[str, Any]:
+def _take_rows(batch: dict[str, Any], rows) -> dict[str, Any]:
     """The rows ``rows`` (a slice or index array) of a sampled batch (nested dicts of arrays)."""
-    return {key: None if value is None else take_rows(value, rows) if isinstance(value, dict)
+    return {key: None if value is None else _take_rows(value, rows) if isinstance(value, dict)
             else value[rows] for key, value in batch.items()}
 
 class CompactReplay:

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from sagmcs.config import load_config
-from sagmcs.replay import CompactReplay, block, concat_batches, deal_batches
+from sagmcs.replay import CompactReplay, concat_batches, deal_batches
+from sagmcs.replay.storage import _block
 from tests.replay.test_replay import run_episodes
 
 
@@ -79,7 +80,7 @@ def test_deal_batches_gives_every_batch_a_block_of_every_part_in_contiguous_arra
     assert [b["a"].tolist() for b in batches] == [[0, 1, 10, 11, 12], [2, 3, 13, 14, 15]]
     assert batches[1]["obs"]["x"].tolist() == [[4, 5], [6, 7], [16, 17], [18, 19], [20, 21]]
     assert all(b["hidden"] is None and b["obs"]["x"].flags.c_contiguous for b in batches)
-    assert [block(6, 2, j) for j in range(2)] == [slice(0, 3), slice(3, 6)]
+    assert [_block(6, 2, j) for j in range(2)] == [slice(0, 3), slice(3, 6)]
     whole = deal_batches([shard0, shard1], 1)[0]
     assert whole["a"].tolist() == [0, 1, 2, 3, 10, 11, 12, 13, 14, 15]
     assert sorted(np.concatenate([b["a"] for b in deal_batches([shard0, shard1], 3)]).tolist()) \

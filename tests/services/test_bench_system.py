@@ -32,6 +32,9 @@ def test_bench_system_smoke():
         if r["mode"] != "serial" and r["window_s"] > 0:      # the Ray learner's timing is reported (None: no update then)
             assert "learner_ms_per_update" in r and r["learner_busy"] >= 0
             assert r["targets_from_shards"] is None or 0 <= r["targets_from_shards"] <= 1
+            assert r["targets_ahead"] is None or 0 <= r["targets_ahead"] <= 1
+            if r["targets_ahead"] is not None and r["targets_from_shards"] is not None:
+                assert r["targets_ahead"] + r["targets_from_shards"] <= 1 + 1e-9   # one source each
             # the learner thread's CPU time in its updates, a share of their wall time
             assert r["learner_cpu_share"] is None or 0 < r["learner_cpu_share"] <= 1.001
             assert r["learner_ms_per_update"] is None or r["learner_ms_per_update"] > 0
