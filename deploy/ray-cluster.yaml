@@ -30,16 +30,7 @@ provider:
   worker_ips:                  # PLACEHOLDER
     - 192.0.2.11
     - 192.0.2.12
-# For AWS instead, replace the provider block above with, e.g. (and give node types, see
-# https://docs.ray.io/en/latest/cluster/vms/references/ray-cluster-configuration.html):
-#   provider:
-#     type: aws
-#     region: us-west-2        # PLACEHOLDER
-#   available_node_types:
-#     head:   {node_config: {InstanceType: c7i.2xlarge, ImageId: ami-PLACEHOLDER}, resources: {}}
-#     worker: {node_config: {InstanceType: c7i.2xlarge, ImageId: ami-PLACEHOLDER},
-#              min_workers: 2, max_workers: 4, resources: {}}
-#   head_node_type: head
+# For AWS (CPU rollout workers and a GPU node for the learner), see deploy/ray-cluster-aws.yaml.
 # ---------------------------------------------------------------------------------------------
 
 auth:
@@ -60,13 +51,19 @@ rsync_exclude:
   - "**/__pycache__"
   - "*.egg-info"
 
-# Every node: a virtualenv with the project on CPU torch. constraints-cpu.txt pins torch exactly
-# (torch==2.13.0); the PyTorch CPU index makes that pin resolve to the CPU wheel.
+# Every node: a virtualenv with the project. constraints-cpu.txt pins torch exactly
+# (torch==2.13.0); the PyTorch CPU index makes that pin resolve to the CPU wheel, and on a machine
+# with an NVIDIA driver (nvidia-smi) the CUDA index to the same version's CUDA wheel. That machine
+# is the learner's GPU node: an on-premise cluster has no node types, but `ray start` detects the
+# GPU, and with learning.device=auto (the default) the Ray learner asks for one GPU when the
+# cluster has one. (deploy/ray-cluster-aws.yaml declares such a node type on AWS.)
 setup_commands:
   - test -x ~/sagmcs-venv/bin/python || python3 -m venv ~/sagmcs-venv
   - >-
+    if command -v nvidia-smi > /dev/null; then TORCH_INDEX=https://download.pytorch.org/whl/cu126;
+    else TORCH_INDEX=https://download.pytorch.org/whl/cpu; fi;
     cd ~/sagmcs && ~/sagmcs-venv/bin/python -m pip install --quiet
-    --extra-index-url https://download.pytorch.org/whl/cpu -c constraints-cpu.txt .
+    --extra-index-url $TORCH_INDEX -c constraints-cpu.txt .
   - grep -q sagmcs-venv ~/.bashrc || echo 'export PATH=$HOME/sagmcs-venv/bin:$PATH' >> ~/.bashrc
 head_setup_commands: []
 worker_setup_commands: []

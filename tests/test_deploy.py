@@ -46,7 +46,7 @@ def test_every_yaml_and_json_file_parses():
     yamls = sorted(p for p in DEPLOY.rglob("*") if p.suffix in (".yaml", ".yml"))
     jsons = sorted(DEPLOY.rglob("*.json"))
     names = {p.relative_to(DEPLOY).as_posix() for p in yamls + jsons}
-    assert {"ray-cluster.yaml", "kuberay/raycluster.yaml", "kuberay/rayjob.yaml",
+    assert {"ray-cluster.yaml", "ray-cluster-aws.yaml", "kuberay/raycluster.yaml", "kuberay/rayjob.yaml",
             "prometheus/prometheus.yml", "grafana/sagmcs-dashboard.json"} <= names
     for path in yamls:
         docs = _yaml_docs(path)
@@ -154,13 +154,50 @@ def test_ray_cluster_launcher_config():
     assert "." in cfg["file_mounts"].values()
 
 
-def test_ray_cluster_launcher_config_passes_rays_own_validation():
+@pytest.mark.parametrize("name", ["ray-cluster.yaml", "ray-cluster-aws.yaml"])
+def test_ray_cluster_launcher_config_passes_rays_own_validation(name):
     from ray.autoscaler._private.util import prepare_config, validate_config
 
-    cfg = _yaml_docs(DEPLOY / "ray-cluster.yaml")[0]
+    cfg = _yaml_docs(DEPLOY / name)[0]
     prepared = prepare_config(copy.deepcopy(cfg))
     validate_config(prepared)
     assert prepared["head_node_type"] in prepared["available_node_types"]
+
+
+CPU_INDEX, CUDA_INDEX = "https://download.pytorch.org/whl/cpu", "https://download.pytorch.org/whl/cu126"
+INSTALL = r"pip install --quiet --extra-index-url (\S+) -c constraints-cpu\.txt \.(\s|$)"
+
+
+def test_ray_cluster_on_premises_installs_the_cuda_wheel_where_a_gpu_driver_is():
+    setup = _yaml_docs(DEPLOY / "ray-cluster.yaml")[0]["setup_commands"]
+    install = next(c for c in setup if "pip install" in c)
+    assert re.search(INSTALL, install).group(1) == "$TORCH_INDEX"
+    for driver, index in ((True, CUDA_INDEX), (False, CPU_INDEX)):     # the shell picks it
+        choose = install.split("cd ~/sagmcs")[0].replace("command -v nvidia-smi > /dev/null",
+                                                         "true" if driver else "false")
+        out = subprocess.run(["bash", "-c", choose + ' echo "$TORCH_INDEX"'],
+                             capture_output=True, text=True, check=True).stdout.strip()
+        assert out == index
+
+
+def test_ray_cluster_aws_has_one_gpu_node_type_for_the_learner_with_the_cuda_wheel():
+    from ray.autoscaler._private.util import prepare_config
+
+    cfg = prepare_config(copy.deepcopy(_yaml_docs(DEPLOY / "ray-cluster-aws.yaml")[0]))
+    types = cfg["available_node_types"]
+    gpu = [name for name, t in types.items() if t["resources"].get("GPU")]
+    assert gpu == ["learner_gpu"] and types["learner_gpu"]["resources"]["GPU"] == 1
+    assert types["learner_gpu"]["min_workers"] == types["learner_gpu"]["max_workers"] == 1
+    assert types["rollout"]["min_workers"] >= 1 and not types["head"]["resources"].get("GPU")
+    # A node type's worker_setup_commands replace the merged setup: the GPU node's list must make
+    # the virtualenv itself, then install from the CUDA index and check that torch sees the GPU.
+    own = types["learner_gpu"]["worker_setup_commands"]
+    assert own[0] == cfg["setup_commands"][0] and "python3 -m venv" in own[0]
+    assert [m.group(1) for c in own if (m := re.search(INSTALL, c))] == [CUDA_INDEX]
+    assert any("torch.cuda.is_available()" in c for c in own)
+    for where in ("head_setup_commands", "worker_setup_commands"):      # every other node: CPU
+        assert [m.group(1) for c in cfg[where] if (m := re.search(INSTALL, c))] == [CPU_INDEX]
+    assert {"head", "rollout"} == {n for n in types if "worker_setup_commands" not in types[n]}
 
 
 # ------------------------------------------------------------------------------ KubeRay
