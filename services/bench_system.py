@@ -95,7 +95,8 @@ def bench_system(cfg, seconds: float, actor_counts=(1, 2), repeats: int = 1,
             train_serial(with_episodes(cfg, episodes), Path(tmp) / f"serial{repeat}",
                          on_progress=rows)
             serial = {"mode": "serial", "repeat": repeat, **rows.rates(time.monotonic() - start),
-                      "speedup_vs_serial": 1.0}
+                      "speedup_vs_serial": 1.0, "updates_vs_serial": 1.0}
+            serial["window_samples_per_insert"] = _window_ratio(serial, cfg.learning.batch_size)
             add(serial)
             started = start_ray()
             try:
@@ -108,6 +109,7 @@ def bench_system(cfg, seconds: float, actor_counts=(1, 2), repeats: int = 1,
                            "repeat": repeat, **rows.rates(time.monotonic() - start)}
                     run["speedup_vs_serial"] = run["env_steps_per_s"] / serial["env_steps_per_s"]
                     run["updates_vs_serial"] = run["updates_per_s"] / max(serial["updates_per_s"], 1e-9)
+                    run["window_samples_per_insert"] = _window_ratio(run, cfg.learning.batch_size)
                     add(run)
             finally:
                 if started:
@@ -117,37 +119,47 @@ def bench_system(cfg, seconds: float, actor_counts=(1, 2), repeats: int = 1,
     return report
 
 
+def _window_ratio(run: dict, batch_size: int) -> float | None:
+    """Samples per inserted step in the measured window (transitions sampled / env steps): the
+    configured ratio once the limiter's error buffer is full; below it while actors still fill it,
+    which makes the env-steps ratio flatter the Ray run (its updates ratio does not)."""
+    if run["env_steps_per_s"] <= 0:
+        return None
+    return run["updates_per_s"] * batch_size / run["env_steps_per_s"]
+
+
 def summarize(runs: list[dict]) -> list[dict]:
     """Per mode, in order of first appearance: the median env steps/s and updates/s over its
-    runs, the median, lowest and highest ratio to the serial run of the same round and, from two
-    rounds up, the geometric mean of those ratios with its 95 % confidence interval (Student's t
-    on their logarithms: rounds are paired, so a machine's drift between rounds cancels)."""
+    runs, the median, lowest and highest ratio of each to the serial run of the same round and,
+    from two rounds up, the geometric mean of those ratios with its 95 % confidence interval
+    (Student's t on their logarithms: rounds are paired, so a machine's drift between rounds
+    cancels). ``speedup_*`` are of env steps/s, ``updates_*`` of updates/s."""
     out = []
     for mode in dict.fromkeys(r["mode"] for r in runs):
         mine = [r for r in runs if r["mode"] == mode]
-        ratios = [r["speedup_vs_serial"] for r in mine]
-        out.append({"mode": mode, "runs": len(mine),
-                    "env_steps_per_s": statistics.median(r["env_steps_per_s"] for r in mine),
-                    "updates_per_s": statistics.median(r["updates_per_s"] for r in mine),
-                    "speedup_vs_serial": statistics.median(ratios),
-                    "speedup_min": min(ratios), "speedup_max": max(ratios),
-                    "updates_vs_serial": statistics.median(r.get("updates_vs_serial", 1.0)
-                                                           for r in mine),
-                    **ratio_interval(ratios)})
+        row = {"mode": mode, "runs": len(mine),
+               "env_steps_per_s": statistics.median(r["env_steps_per_s"] for r in mine),
+               "updates_per_s": statistics.median(r["updates_per_s"] for r in mine)}
+        for key, name in (("speedup_vs_serial", "speedup"), ("updates_vs_serial", "updates")):
+            ratios = [r[key] for r in mine]
+            row.update({key: statistics.median(ratios), f"{name}_min": min(ratios),
+                        f"{name}_max": max(ratios), **ratio_interval(ratios, name)})
+        out.append(row)
     return out
 
 
-def ratio_interval(ratios: list[float]) -> dict[str, float]:
-    """The geometric mean of ``ratios`` and its 95 % t-interval (none for a single ratio)."""
+def ratio_interval(ratios: list[float], name: str = "speedup") -> dict[str, float]:
+    """The geometric mean of ``ratios`` and its 95 % t-interval, as ``{name}_geomean`` and
+    ``{name}_ci95`` (none for a single ratio, or when a run made no progress in its window)."""
     import math
 
     from scipy import stats
-    if len(ratios) < 2:
+    if len(ratios) < 2 or min(ratios) <= 0:
         return {}
     logs = [math.log(x) for x in ratios]
     mean, spread = statistics.fmean(logs), statistics.stdev(logs) / math.sqrt(len(logs))
     half = stats.t.ppf(0.975, len(logs) - 1) * spread
-    return {"speedup_geomean": math.exp(mean), "speedup_ci95": [math.exp(mean - half),
+    return {f"{name}_geomean": math.exp(mean), f"{name}_ci95": [math.exp(mean - half),
                                                                  math.exp(mean + half)]}
 
 
@@ -204,24 +216,35 @@ def print_table(report: dict) -> None:
     print_rows(f"system benchmark, preset {report['preset']}, samples per insert "
                f"{report['samples_per_insert']:.2f} (commit {report['commit']})",
                (*(("round",) if rounds else ()), "mode", "env steps/s", "updates/s",
-                "× serial env steps/s", "learner ms/update (busy)", "seconds"),
+                "× serial\nenv steps/s", "× serial\nupdates/s", "samples per\ninsert (window)",
+                "learner ms/\nupdate (busy)", "seconds"),
                ((*((str(r["repeat"]),) if rounds else ()), r["mode"],
                  f"{r['env_steps_per_s']:,.0f}", f"{r['updates_per_s']:.1f}",
-                 f"{r['speedup_vs_serial']:.2f}", learner(r), f"{r['seconds']:.0f}")
+                 f"{r['speedup_vs_serial']:.2f}", f"{r['updates_vs_serial']:.2f}",
+                 _number(r.get("window_samples_per_insert")), learner(r), f"{r['seconds']:.0f}")
                 for r in report["runs"]))
     if rounds:
         print_rows(f"median of {report['repeats']} rounds (each Ray run against its round's "
                    "serial run)",
-                   ("mode", "env steps/s", "updates/s", "× serial env steps/s (min–max)",
-                    "geometric mean (95 % CI)", "× serial updates/s"),
+                   ("mode", "env steps/s", "updates/s", "× serial env steps/s\n(min–max)",
+                    "geometric mean\n(95 % CI)", "× serial updates/s\n(min–max)",
+                    "geometric mean\n(95 % CI)"),
                    ((r["mode"], f"{r['env_steps_per_s']:,.0f}", f"{r['updates_per_s']:.1f}",
-                     f"{r['speedup_vs_serial']:.2f} ({r['speedup_min']:.2f}–{r['speedup_max']:.2f})",
-                     _interval(r), f"{r['updates_vs_serial']:.2f}")
+                     _range(r, "speedup_vs_serial", "speedup"), _interval(r, "speedup"),
+                     _range(r, "updates_vs_serial", "updates"), _interval(r, "updates"))
                     for r in report["summary"]))
 
 
-def _interval(row: dict) -> str:
-    if "speedup_ci95" not in row or row["mode"] == "serial":
+def _number(x) -> str:
+    return "–" if x is None else f"{x:.2f}"
+
+
+def _range(row: dict, key: str, name: str) -> str:
+    return f"{row[key]:.2f} ({row[f'{name}_min']:.2f}–{row[f'{name}_max']:.2f})"
+
+
+def _interval(row: dict, name: str) -> str:
+    if f"{name}_ci95" not in row or row["mode"] == "serial":
         return "–"
-    lo, hi = row["speedup_ci95"]
-    return f"{row['speedup_geomean']:.2f} ({lo:.2f}–{hi:.2f})"
+    lo, hi = row[f"{name}_ci95"]
+    return f"{row[f'{name}_geomean']:.2f} ({lo:.2f}–{hi:.2f})"

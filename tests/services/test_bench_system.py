@@ -28,6 +28,12 @@ def test_bench_system_smoke():
         s, r = (x for x in report["runs"] if x["repeat"] == repeat)
         assert r["speedup_vs_serial"] == r["env_steps_per_s"] / s["env_steps_per_s"]
     assert report["samples_per_insert"] == 6.4          # tiny's replay.samples_per_insert
+    for r in report["runs"]:    # sampled transitions per inserted env step in the window
+        assert r["window_samples_per_insert"] == pytest.approx(
+            r["updates_per_s"] * 8 / r["env_steps_per_s"])
+    assert {"updates_min", "updates_max"} <= set(ray)
+    if ray["updates_min"] > 0:           # a 2 s window may hold no update
+        assert {"updates_geomean", "updates_ci95"} <= set(ray)
     for r in report["runs"]:
         if r["mode"] != "serial" and r["window_s"] > 0:      # the Ray learner's timing is reported (None: no update then)
             assert "learner_ms_per_update" in r and r["learner_busy"] >= 0
@@ -55,7 +61,8 @@ def test_bench_system_bad_repeats_exit_2():
 def test_summary_takes_medians_and_the_range_of_the_ratios():
     from services.bench_system import summarize
     runs = [{"mode": "serial", "repeat": i, "env_steps_per_s": e, "updates_per_s": e / 10,
-             "speedup_vs_serial": 1.0} for i, e in ((1, 200.0), (2, 180.0), (3, 190.0))]
+             "speedup_vs_serial": 1.0, "updates_vs_serial": 1.0}
+            for i, e in ((1, 200.0), (2, 180.0), (3, 190.0))]
     runs += [{"mode": "ray, 2 actors", "repeat": i, "env_steps_per_s": e, "updates_per_s": u,
               "speedup_vs_serial": x, "updates_vs_serial": y}
              for i, e, u, x, y in ((1, 210.0, 20.0, 1.05, 1.0), (2, 171.0, 17.0, 0.95, 0.94),
@@ -63,7 +70,9 @@ def test_summary_takes_medians_and_the_range_of_the_ratios():
     serial, ray = summarize(runs)
     assert serial == {"mode": "serial", "runs": 3, "env_steps_per_s": 190.0, "updates_per_s": 19.0,
                       "speedup_vs_serial": 1.0, "speedup_min": 1.0, "speedup_max": 1.0,
-                      "updates_vs_serial": 1.0, "speedup_geomean": 1.0, "speedup_ci95": [1.0, 1.0]}
+                      "speedup_geomean": 1.0, "speedup_ci95": [1.0, 1.0],
+                      "updates_vs_serial": 1.0, "updates_min": 1.0, "updates_max": 1.0,
+                      "updates_geomean": 1.0, "updates_ci95": [1.0, 1.0]}
     # geometric mean (1.05 · 0.95 · 1.2)^(1/3); t(0.975, 2) = 4.303 on the logs' standard error
     logs = np.log([1.05, 0.95, 1.2])
     half = 4.302653 * logs.std(ddof=1) / np.sqrt(3)
@@ -71,8 +80,16 @@ def test_summary_takes_medians_and_the_range_of_the_ratios():
     assert ray["speedup_ci95"] == pytest.approx([np.exp(logs.mean() - half),
                                                  np.exp(logs.mean() + half)], rel=1e-6)
     assert (ray["env_steps_per_s"], ray["updates_per_s"], ray["speedup_vs_serial"],
-            ray["speedup_min"], ray["speedup_max"], ray["updates_vs_serial"]) == \
-        (210.0, 20.0, 1.05, 0.95, 1.2, 1.0)
+            ray["speedup_min"], ray["speedup_max"], ray["updates_vs_serial"],
+            ray["updates_min"], ray["updates_max"]) == (210.0, 20.0, 1.05, 0.95, 1.2, 1.0, 0.94, 1.1)
+    assert ray["updates_geomean"] == pytest.approx(np.exp(np.log([1.0, 0.94, 1.1]).mean()))
+    assert ray["updates_ci95"][0] < ray["updates_geomean"] < ray["updates_ci95"][1]
+
+
+def test_no_interval_when_a_run_made_no_progress_in_its_window():
+    from services.bench_system import ratio_interval
+    assert ratio_interval([1.1, 0.0], "updates") == {}          # a geometric mean of 0 is none
+    assert set(ratio_interval([1.1, 0.9], "updates")) == {"updates_geomean", "updates_ci95"}
 
 
 def test_bench_system_bad_seconds_exit_2():
@@ -84,28 +101,30 @@ def test_bench_system_bad_seconds_exit_2():
 def test_table_has_a_row_per_mode_with_speedup_and_learner_timing(capsys):
     from services.bench_system import print_table
     runs = [{"mode": "serial", "env_steps_per_s": 140.0, "updates_per_s": 14.0,
-             "speedup_vs_serial": 1.0, "seconds": 60.0},
+             "speedup_vs_serial": 1.0, "updates_vs_serial": 1.0, "seconds": 60.0,
+             "window_samples_per_insert": 6.4},
             {"mode": "ray, 2 actors", "env_steps_per_s": 120.0, "updates_per_s": 10.8,
-             "speedup_vs_serial": 0.857, "seconds": 100.0, "learner_ms_per_update": 87.4,
-             "learner_busy": 0.95}]
+             "speedup_vs_serial": 0.857, "updates_vs_serial": 0.771, "seconds": 100.0,
+             "learner_ms_per_update": 87.4, "learner_busy": 0.95,
+             "window_samples_per_insert": 5.76}]
     print_table({"preset": "small", "samples_per_insert": 6.4, "commit": "abc1234", "runs": runs})
     out = capsys.readouterr().out
     assert "samples per insert 6.40" in out and "abc1234" in out
     cells = [[c.strip() for c in line.split("│")[1:-1]] for line in out.splitlines()
              if line.startswith("│")]
-    assert cells == [["serial", "140", "14.0", "1.00", "–", "60"],
-                     ["ray, 2 actors", "120", "10.8", "0.86", "87 (95%)", "100"]]
+    assert cells == [["serial", "140", "14.0", "1.00", "1.00", "6.40", "–", "60"],
+                     ["ray, 2 actors", "120", "10.8", "0.86", "0.77", "5.76", "87 (95%)", "100"]]
 
 
 def test_rounds_get_a_column_and_a_summary_table(capsys):
     from services.bench_system import print_table, summarize
     runs = [{"mode": "serial", "repeat": 1, "env_steps_per_s": 200.0, "updates_per_s": 20.0,
-             "speedup_vs_serial": 1.0, "seconds": 60.0},
+             "speedup_vs_serial": 1.0, "updates_vs_serial": 1.0, "seconds": 60.0},
             {"mode": "ray, 2 actors", "repeat": 1, "env_steps_per_s": 210.0, "updates_per_s": 19.0,
              "speedup_vs_serial": 1.05, "updates_vs_serial": 0.95, "seconds": 90.0,
              "learner_ms_per_update": 45.2, "learner_busy": 0.9},
             {"mode": "serial", "repeat": 2, "env_steps_per_s": 180.0, "updates_per_s": 18.0,
-             "speedup_vs_serial": 1.0, "seconds": 60.0},
+             "speedup_vs_serial": 1.0, "updates_vs_serial": 1.0, "seconds": 60.0},
             {"mode": "ray, 2 actors", "repeat": 2, "env_steps_per_s": 198.0, "updates_per_s": 18.8,
              "speedup_vs_serial": 1.09, "updates_vs_serial": 1.05, "seconds": 90.0,
              "learner_ms_per_update": 44.0, "learner_busy": 0.91}]
@@ -114,11 +133,11 @@ def test_rounds_get_a_column_and_a_summary_table(capsys):
     out = capsys.readouterr().out
     cells = [[c.strip() for c in line.split("│")[1:-1]] for line in out.splitlines()
              if line.startswith("│")]
-    assert cells[:4] == [["1", "serial", "200", "20.0", "1.00", "–", "60"],
-                         ["1", "ray, 2 actors", "210", "19.0", "1.05", "45 (90%)", "90"],
-                         ["2", "serial", "180", "18.0", "1.00", "–", "60"],
-                         ["2", "ray, 2 actors", "198", "18.8", "1.09", "44 (91%)", "90"]]
+    assert cells[:4] == [["1", "serial", "200", "20.0", "1.00", "1.00", "–", "–", "60"],
+                         ["1", "ray, 2 actors", "210", "19.0", "1.05", "0.95", "–", "45 (90%)", "90"],
+                         ["2", "serial", "180", "18.0", "1.00", "1.00", "–", "–", "60"],
+                         ["2", "ray, 2 actors", "198", "18.8", "1.09", "1.05", "–", "44 (91%)", "90"]]
     assert "median of 2 rounds" in out
-    assert cells[4:] == [["serial", "190", "19.0", "1.00 (1.00–1.00)", "–", "1.00"],
+    assert cells[4:] == [["serial", "190", "19.0", "1.00 (1.00–1.00)", "–", "1.00 (1.00–1.00)", "–"],
                          ["ray, 2 actors", "204", "18.9", "1.07 (1.05–1.09)", "1.07 (0.84–1.36)",
-                          "1.00"]]
+                          "1.00 (0.95–1.05)", "1.00 (0.53–1.89)"]]
