@@ -56,7 +56,8 @@ class TrainingLoop:
 
     def __init__(self, cfg: Config, run: RunDir, counters: Counters | None = None,
                  on_progress: Callable[[dict[str, Any]], None] | None = None,
-                 duration: float | None = None, tensorboard: bool = False):
+                 duration: float | None = None, tensorboard: bool = False,
+                 alpha: float | None = None):
         self.cfg, self.run = cfg, run
         self.counters = counters or Counters()
         self.history = run.read_evaluations()
@@ -71,7 +72,8 @@ class TrainingLoop:
         self.next_eval = self._next_eval_after(self.counters.updates)
         self.train_reward = self.train_cfe = self.epsilon = None
         self.stats: dict[str, float] = {}
-        self.alpha = float(cfg.learning.alpha_init)
+        # the learner's temperature (a resumed one's from its checkpoint) until it next reports
+        self.alpha = float(cfg.learning.alpha_init if alpha is None else alpha)
         self.tensorboard = None
         if tensorboard:
             from sagmcs.train.tensorboard import TensorBoardLog

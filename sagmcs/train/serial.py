@@ -56,7 +56,8 @@ def train_serial(cfg: Config, run_dir: str | Path, resume: bool = False,
     run.prepare(cfg, resume=resume)
     parts = SerialParts(cfg, run, resume)
     counters = parts.counters
-    loop = TrainingLoop(cfg, run, counters, on_progress, tensorboard=tensorboard)
+    loop = TrainingLoop(cfg, run, counters, on_progress, tensorboard=tensorboard,
+                        alpha=parts.learner.temperature)
     interrupted = False
     try:
         while not loop.acting_done():

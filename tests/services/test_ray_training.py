@@ -233,8 +233,15 @@ def test_resume_continues_counters(first_run, tmp_path):
     original, first, *_ = first_run
     path = tmp_path / "run"
     shutil.copytree(original, path)
+    before = len((path / "training.jsonl").read_text().splitlines())
+    _, payload = ckpt.load_checkpoint(path / "checkpoints" / "latest.pt")
     result = train_distributed(quick_cfg(episodes=32), path, resume=True)
     assert result.counters.episodes == 32 and result.counters.env_steps == 320
+    resumed = [json.loads(x) for x in (path / "training.jsonl").read_text().splitlines()[before:]]
+    alpha = float(payload["learner"]["alpha"])
+    for row in resumed:          # until the learner's first update: the checkpoint's α
+        if row["updates"] == payload["counters"]["updates"]:
+            assert row["alpha"] == pytest.approx(alpha, rel=1e-5)
     assert result.counters.updates > first.counters.updates
     evals = (path / "evaluations.jsonl").read_text().splitlines()
     assert len(evals) == result.counters.evaluations > first.counters.evaluations

@@ -82,6 +82,22 @@ def test_resume_continues_counters(tmp_path):
     assert len(evals) == second.counters.evaluations
 
 
+def test_a_resumed_run_records_the_checkpointed_temperature_before_its_first_update(tmp_path):
+    """The replay refills after a resume (min_size 40 = two episode batches), so the first
+    resumed record comes before any update: its α is the checkpoint's, not alpha_init."""
+    cfg = quick_cfg("replay.min_size=40", "learning.alpha_init=0.3", episodes=6)
+    train_serial(with_episodes(cfg, 6), tmp_path / "run")
+    _, payload = ckpt.load_checkpoint(tmp_path / "run" / "checkpoints" / "latest.pt")
+    before = [json.loads(x) for x in (tmp_path / "run" / "training.jsonl").read_text().splitlines()]
+    assert before[-1]["updates"] > 0 and before[-1]["alpha"] != pytest.approx(0.3)
+    train_serial(with_episodes(cfg, 8), tmp_path / "run", resume=True)
+    rows = [json.loads(x) for x in (tmp_path / "run" / "training.jsonl").read_text().splitlines()]
+    first = rows[len(before)]
+    assert first["episode"] == 8 and first["updates"] == before[-1]["updates"]   # none yet
+    assert first["alpha"] == pytest.approx(before[-1]["alpha"])
+    assert payload["counters"]["updates"] == first["updates"]
+
+
 def test_same_seed_same_run(tmp_path):
     a = train_serial(quick_cfg(), tmp_path / "a")
     b = train_serial(quick_cfg(), tmp_path / "b")
