@@ -114,7 +114,7 @@ def train_distributed(cfg: Config, run_dir: str | Path, *, resume: bool = False,
     and restarts. ``tensorboard`` also writes the curves to ``run_dir/tensorboard``."""
     _check_arguments(cfg, duration, endpoints)
     run = RunDir(run_dir)
-    run.prepare(cfg, resume=resume)
+    run.prepare(cfg, resume=resume, by_episodes=duration is None)
     started_ray = driving = False
     try:
         if resume:      # a checkpoint that does not load: one line here, not a failed learner

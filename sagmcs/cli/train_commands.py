@@ -175,7 +175,8 @@ def add_parsers(sub) -> dict:
     p = sub.add_parser("train", help="train ms-SDRGN or a baseline")
     add_config_args(p)
     p.add_argument("--serial", action="store_true", help="everything in one process, no Ray")
-    p.add_argument("--episodes", type=positive_int, help="training episodes (learning.episodes)")
+    p.add_argument("--episodes", type=positive_int, help="training episodes in all (learning.episodes; with --resume the run's "
+                        "new total, not episodes more)")
     p.add_argument("--run-dir", help="run directory (default runs/<preset>-<time>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --run-dir")
     p.add_argument("--tensorboard", action="store_true",

@@ -87,6 +87,16 @@ def save_policy(out: str | Path, cfg: Config, model_state: dict[str, torch.Tenso
     return out
 
 
+def checkpoint_episodes(path: str | Path) -> int | None:
+    """The episodes counter of a checkpoint, read without loading its tensors (memory-mapped);
+    None when it cannot be read (``load_checkpoint`` then gives the one-line reason)."""
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+        return int(payload["counters"]["episodes"])
+    except Exception:  # noqa: BLE001 - any unreadable checkpoint: the full load reports it
+        return None
+
+
 def latest_checkpoint(directory: str | Path) -> Path | None:
     """``latest.pt`` of a run directory or of its ``checkpoints/`` folder."""
     for candidate in (Path(directory) / "checkpoints" / "latest.pt", Path(directory) / "latest.pt"):

@@ -44,9 +44,11 @@ class RunDir:
         self.evaluations_file = self.path / "evaluations.jsonl"
         self.training_file = self.path / "training.jsonl"
 
-    def prepare(self, cfg: Config, resume: bool) -> None:
+    def prepare(self, cfg: Config, resume: bool, by_episodes: bool = True) -> None:
         """Check that the directory can hold (or continue) this run and write ``config.json``.
-        Refusals and OS errors are one RunDirError line; nothing is left half-made."""
+        Refusals and OS errors are one RunDirError line; nothing is left half-made.
+        ``by_episodes``: the run ends at ``learning.episodes`` (a total), so a resume must not
+        ask for fewer than the checkpoint has played (False: it ends at a duration)."""
         created = []                # directories this call makes, removed again if it fails
         try:
             if self.path.exists() and not self.path.is_dir():
@@ -57,6 +59,8 @@ class RunDir:
                 self.check_same_run(cfg)
                 if self.latest_checkpoint() is None:
                     raise RunDirError(self._no_checkpoint())
+                if by_episodes:
+                    self._check_episodes_ahead(cfg.learning.episodes)
             elif self.config_file.exists():
                 raise RunDirError(f"--run-dir: {self.path} already holds a run; pass --resume to "
                                   "continue it or choose another directory")
@@ -112,6 +116,14 @@ class RunDir:
             if key not in RESUMABLE_CHANGES and old[key] != new.get(key):
                 raise RunDirError(f"--resume: {key} is {new.get(key)!r} but the run in "
                                   f"{self.path} used {old[key]!r}")
+
+    def _check_episodes_ahead(self, episodes: int) -> None:
+        from sagmcs.train.checkpoint import checkpoint_episodes
+        done = checkpoint_episodes(self.latest_checkpoint())
+        if done is not None and episodes < done:
+            raise RunDirError(f"--episodes: learning.episodes {episodes} is fewer than the "
+                              f"{done} the run in {self.path} has played; it is the run's "
+                              f"total, so pass more than {done} to train on")
 
     def latest_checkpoint(self) -> Path | None:
         path = self.checkpoints / "latest.pt"

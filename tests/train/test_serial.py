@@ -98,6 +98,16 @@ def test_a_resumed_run_records_the_checkpointed_temperature_before_its_first_upd
     assert payload["counters"]["updates"] == first["updates"]
 
 
+def test_a_resume_asking_for_fewer_episodes_than_played_is_refused_and_changes_nothing(tmp_path):
+    train_serial(quick_cfg(episodes=4), tmp_path / "run")
+    files = {p.name: p.read_bytes() for p in (tmp_path / "run").iterdir() if p.is_file()}
+    with pytest.raises(RunDirError, match=r"--episodes: learning.episodes 2 is fewer than the 4 "):
+        train_serial(quick_cfg(episodes=2), tmp_path / "run", resume=True)
+    assert files == {p.name: p.read_bytes() for p in (tmp_path / "run").iterdir() if p.is_file()}
+    again = train_serial(quick_cfg(episodes=4), tmp_path / "run", resume=True)   # the same total:
+    assert again.counters.episodes == 4                                           # nothing to play
+
+
 def test_same_seed_same_run(tmp_path):
     a = train_serial(quick_cfg(), tmp_path / "a")
     b = train_serial(quick_cfg(), tmp_path / "b")
