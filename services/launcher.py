@@ -330,7 +330,8 @@ def _progress_bar(total: int | None, disabled: bool, note: str | None = None):
     """The training bar on stderr; ``note`` is printed above it once training has started."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from sagmcs.cli.common import console
+    from sagmcs.cli.common import TrainingStatus, console
+    status = TrainingStatus()
     columns = (TextColumn("[bold]train[/]"), BarColumn(),
                TextColumn("{task.completed}/{task.total} ep" if total else "{task.completed} ep"),
                TextColumn("{task.fields[status]}"), TimeElapsedColumn())
@@ -342,13 +343,7 @@ def _progress_bar(total: int | None, disabled: bool, note: str | None = None):
             if note is not None:
                 progress.console.print(note, markup=False, highlight=False, soft_wrap=True)
                 note = None
-            if row.get("evaluation") is not None:
-                return
-            cfe = "–" if row.get("eval_cfe") is None else f"{row['eval_cfe']:.3f}"
-            progress.update(task, completed=row["episode"], status=(
-                f"{row['env_steps_per_s']:,.0f} env steps/s  {row['updates_per_s']:.1f} upd/s  "
-                f"eval CFE {cfe}  α {row.get('alpha', float('nan')):.4f}  "
-                f"restarts {row['restarts']['total']}"))
+            progress.update(task, completed=row["episode"], status=status(row))
 
         yield progress, on_progress
 

@@ -92,6 +92,27 @@ def console(stderr: bool = False):
     return Console(stderr=stderr, width=None if stream.isatty() else 120)
 
 
+class TrainingStatus:
+    """The training bar's status line from progress rows: rates, α (and restarts) from the last
+    training record, CFE from the last evaluation, which for the final one comes after every
+    record."""
+
+    def __init__(self):
+        self.rates, self.cfe, self.alpha, self.restarts = "", None, float("nan"), ""
+
+    def __call__(self, row: dict) -> str:
+        if row.get("evaluation") is not None:
+            self.cfe = row["evaluation"]["cfe"]["mean"]
+        else:
+            self.cfe, self.alpha = row.get("eval_cfe"), row.get("alpha", float("nan"))
+            self.rates = (f"{row['env_steps_per_s']:,.0f} env steps/s  "
+                          f"{row['updates_per_s']:.1f} upd/s  ")
+            if "restarts" in row:
+                self.restarts = f"  restarts {row['restarts']['total']}"
+        cfe = "–" if self.cfe is None else f"{self.cfe:.3f}"
+        return f"{self.rates}eval CFE {cfe}  α {self.alpha:.4f}{self.restarts}"
+
+
 def print_rows(title: str, columns: tuple[str, ...], rows) -> None:
     """A titled table of already formatted rows (every column right-aligned) on stdout."""
     from rich.table import Table

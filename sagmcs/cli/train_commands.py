@@ -7,8 +7,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from sagmcs.cli.common import (UsageError, config_from_args, console, metrics_table,
-                               stop_on_signals)
+from sagmcs.cli.common import (TrainingStatus, UsageError, config_from_args, console,
+                               metrics_table, stop_on_signals)
 from sagmcs.config import Config, load_config
 
 
@@ -36,13 +36,11 @@ def cmd_train(args) -> int:
     with Progress(*columns, console=console(stderr=True), disable=args.json) as progress:
         task = progress.add_task("train", total=cfg.learning.episodes, status="starting")
 
+        status = TrainingStatus()
+
         def on_progress(row):
-            if row.get("evaluation") is not None:
-                return
-            cfe = "–" if row["eval_cfe"] is None else f"{row['eval_cfe']:.3f}"
-            progress.update(task, completed=min(row["episode"], cfg.learning.episodes), status=(
-                f"{row['env_steps_per_s']:,.0f} env steps/s  {row['updates_per_s']:.1f} upd/s  "
-                f"eval CFE {cfe}  α {row.get('alpha', float('nan')):.4f}"))
+            progress.update(task, completed=min(row["episode"], cfg.learning.episodes),
+                            status=status(row))
 
         try:
             with stop_on_signals() as stopped:

@@ -10,3 +10,15 @@ def test_print_rows_prints_title_columns_and_every_row(capsys):
     cells = [[c.strip() for c in line.split("│")[1:-1]] for line in out.splitlines()
              if line.startswith("│")]
     assert cells == [["x", "1.00"], ["y", "2.00"]]
+
+
+def test_training_status_shows_the_latest_evaluation_even_after_the_last_record():
+    from sagmcs.cli.common import TrainingStatus
+    status = TrainingStatus()
+    row = {"episode": 38, "env_steps_per_s": 1234.0, "updates_per_s": 7.25, "eval_cfe": None,
+           "alpha": 0.0115, "evaluation": None}
+    assert status(row) == "1,234 env steps/s  7.2 upd/s  eval CFE –  α 0.0115"
+    assert status({**row, "episode": 40, "eval_cfe": 0.087}).endswith("eval CFE 0.087  α 0.0115")
+    final = {"episode": 40, "env_steps": 400, "updates": 281, "evaluation": {"cfe": {"mean": 0.155}}}
+    assert status(final) == "1,234 env steps/s  7.2 upd/s  eval CFE 0.155  α 0.0115"
+    assert status({**row, "restarts": {"total": 2}}).endswith("α 0.0115  restarts 2")
