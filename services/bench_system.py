@@ -177,7 +177,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="sagmcs bench system", description=__doc__.splitlines()[0])
+    from sagmcs.cli.common import OneLineParser
+    p = OneLineParser(prog="sagmcs bench system", description=__doc__.splitlines()[0])
     add_arguments(p)
     return run(p.parse_args(argv))
 

@@ -236,6 +236,9 @@ def run(args) -> int:
                 raise QueryError(f"cannot reach {args.target} (no connection within {timeout:g} s)")
             call = stub.WatchEvaluations(pb.WatchEvaluationsRequest(
                 include_latest=args.include_latest), metadata=metadata)
+            # a finished run (sagmcs serve) may never send one: say that we wait, on stderr
+            print(f"watching {args.target} for {'the latest and ' if args.include_latest else ''}"
+                  "new evaluations (Ctrl-C to stop)", file=sys.stderr, flush=True)
             received = 0
             for e in call:
                 d = evaluation_dict(e)

@@ -7,7 +7,7 @@ import argparse
 import sys
 
 from sagmcs.cli import compare_commands, env_commands, experiment_commands, train_commands
-from sagmcs.cli.common import UsageError, add_config_args, int_list, positive_int
+from sagmcs.cli.common import OneLineParser, UsageError, add_config_args, int_list, positive_int
 from sagmcs.config import ConfigError
 
 
@@ -15,7 +15,7 @@ def build_parser(extend=None) -> argparse.ArgumentParser:
     """The command tree. ``extend(sub, parsers)`` adds to it (the service layer's ``serve``,
     ``query``, ``bench system``, distributed ``train`` and ``experiment run``); ``parsers`` maps
     "train", "bench" (a subparsers object) and "experiment run" to what it may extend."""
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="sagmcs", description="SAG-MCS simulator and ms-SDRGN training",
         epilog=None if extend else "service commands (the installed console script): sagmcs "
                "serve, sagmcs query, distributed sagmcs train, sagmcs experiment run")

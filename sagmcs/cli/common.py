@@ -17,6 +17,15 @@ class UsageError(Exception):
 
 # ------------------------------------------------------------------------------------ helpers
 
+class OneLineParser(argparse.ArgumentParser):
+    """Bad arguments: one line naming the problem and exit status 2, without the usage block
+    argparse prints before it (``--help`` still shows the usage). Its subparsers are of this
+    class too."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
 def config_from_args(args) -> Config:
     return load_config(args.config or args.preset, args.set or [])
 

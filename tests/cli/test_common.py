@@ -19,6 +19,24 @@ def test_training_status_shows_the_latest_evaluation_even_after_the_last_record(
            "alpha": 0.0115, "evaluation": None}
     assert status(row) == "1,234 env steps/s  7.2 upd/s  eval CFE –  α 0.0115"
     assert status({**row, "episode": 40, "eval_cfe": 0.087}).endswith("eval CFE 0.087  α 0.0115")
-    final = {"episode": 40, "env_steps": 400, "updates": 281, "evaluation": {"cfe": {"mean": 0.155}}}
+    final = {"episode": 40, "env_steps": 400, "updates": 281,
+             "evaluation": {"cfe": {"mean": 0.155}}}
     assert status(final) == "1,234 env steps/s  7.2 upd/s  eval CFE 0.155  α 0.0115"
     assert status({**row, "restarts": {"total": 2}}).endswith("α 0.0115  restarts 2")
+
+
+def test_a_bad_argument_is_one_line_and_exit_2_without_the_usage_block(capsys):
+    import pytest
+    from sagmcs.cli import build_parser
+    for argv, where in ((["train", "--serial", "--episodes", "0"],
+                         "sagmcs train: error: argument --episodes"),
+                        (["evaluate", "--policy", "nosuch"],
+                         "sagmcs evaluate: error: argument --policy"),
+                        (["nosuchcmd"], "sagmcs: error: argument command")):
+        with pytest.raises(SystemExit) as stop:
+            build_parser().parse_args(argv)
+        err = capsys.readouterr().err
+        assert stop.value.code == 2 and err.startswith(where) and err.count("\n") == 1, err
+    with pytest.raises(SystemExit) as stop:                  # --help still shows the usage
+        build_parser().parse_args(["train", "--help"])
+    assert stop.value.code == 0 and "usage: sagmcs train" in capsys.readouterr().out

@@ -82,6 +82,7 @@ def test_watch_json_count(server):
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.strip().splitlines()
     assert len(lines) == 1 and json.loads(lines[0])["index"] >= 1
+    assert proc.stderr.startswith(f"watching {server[0]} for the latest and new evaluations")
 
 
 def test_evaluate_json(server, trained_run):
