@@ -141,15 +141,21 @@ def metrics_table(title: str, rows: list[tuple[str, dict]]):
     from rich.table import Table
     from sagmcs.env.metrics import METRIC_NAMES
     table = Table(title=title)
-    table.add_column("")
+    table.add_column("", no_wrap=True)
     extra = [(k, t) for k, t in TABLE_DIAGNOSTICS if all(k in summary for _, summary in rows)]
     for name in METRIC_NAMES:
         table.add_column(name, justify="right")
     for _, column in extra:
         table.add_column(column, justify="right")
     for label, summary in rows:
-        table.add_row(label, *(f"{summary[k]['mean']:.3f} ± {summary[k]['std']:.3f}"
+        table.add_row(label, *(_mean_std(k, summary[k])
                                for k in METRIC_NAMES + tuple(k for k, _ in extra)))
     return table
+
+
+def _mean_std(key: str, stat: dict) -> str:
+    """"mean±std", short enough for 8 columns in 120 characters (rewards run to thousands)."""
+    digits = 1 if key == "reward" else 3
+    return f"{stat['mean']:.{digits}f}±{stat['std']:.{digits}f}"
 
 

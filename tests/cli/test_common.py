@@ -40,3 +40,17 @@ def test_a_bad_argument_is_one_line_and_exit_2_without_the_usage_block(capsys):
     with pytest.raises(SystemExit) as stop:                  # --help still shows the usage
         build_parser().parse_args(["train", "--help"])
     assert stop.value.code == 0 and "usage: sagmcs train" in capsys.readouterr().out
+
+
+def test_the_metrics_table_fits_eight_columns_in_120_characters():
+    from rich.console import Console
+
+    from sagmcs.cli.common import metrics_table
+    stats = {"reward": {"mean": -3253.875, "std": 1626.95},
+             "drained_share": {"mean": 0.5, "std": 0.25},
+             "station_visits": {"mean": 1.438, "std": 0.187},
+             **{k: {"mean": 0.376, "std": 0.188} for k in ("cfe", "coverage", "fairness", "energy")}}
+    out = Console(width=120, record=True)
+    out.print(metrics_table("a title", [("ms-SDRGN", stats), ("greedy", stats)]))
+    rows = [line for line in out.export_text().splitlines() if line.startswith("│")]
+    assert len(rows) == 2 and "-3253.9±1627.0" in rows[0] and "0.376±0.188" in rows[0], rows
