@@ -71,3 +71,15 @@ class Learner(abc.ABC):
 
     @abc.abstractmethod
     def load_state_dict(self, state: dict[str, Any]) -> None: ...
+
+    def set_progress(self, progress: float) -> None:
+        """The share of training done, 0..1 (the learning-rate schedule follows it)."""
+        ln = self.cfg.learning
+        scale = 1.0 - (1.0 - ln.lr_final_fraction) * min(max(progress, 0.0), 1.0)
+        for optimizer, lr in self.scheduled_optimizers():
+            for group in optimizer.param_groups:
+                group["lr"] = lr * scale
+
+    def scheduled_optimizers(self) -> list[tuple[Any, float]]:
+        """(optimizer, base learning rate) pairs that :meth:`set_progress` scales."""
+        return []

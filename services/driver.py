@@ -93,7 +93,8 @@ class Driver:
 
     def _submit_train(self) -> None:
         learner = self.service.learner
-        self._submit("train", learner, learner.handle.train.remote(self.updates_per_call))
+        self._submit("train", learner, learner.handle.train.remote(self.updates_per_call,
+                                                                  progress=self.loop.progress()))
 
     # ------------------------------------------------------------------ the loop
     def run(self) -> DistributedResult:

@@ -250,11 +250,15 @@ class LearnerActor:
         return self.ready.popleft() if self.ready else None
 
     # ------------------------------------------------------------------ training
-    def train(self, max_updates: int, max_seconds: float = 2.0) -> dict[str, Any]:
+    def train(self, max_updates: int, max_seconds: float = 2.0,
+              progress: float | None = None) -> dict[str, Any]:
         """Up to ``max_updates`` updates (fewer when the shards make it wait, or after
-        ``max_seconds``). The next batch's sample calls are issued before each update runs."""
+        ``max_seconds``), at the learning rate of ``progress`` (the share of training done).
+        The next batch's sample calls are issued before each update runs."""
         started = time.monotonic()
         self.fault.tick()
+        if progress is not None:
+            self.learner.set_progress(progress)
         batch_size = self.cfg.learning.batch_size
         done, lags = 0, []
         while done < max_updates and time.monotonic() - started < max_seconds:

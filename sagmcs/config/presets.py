@@ -1,5 +1,5 @@
-"""The presets: paper (exactly DESIGN §3), small (learns within about an hour on 2 cores) and
-tiny (for tests)."""
+"""The presets: paper (exactly DESIGN §3), paper-cpu (the paper's world with learning settings a
+CPU trains in hours), small (learns within about an hour on 2 cores) and tiny (for tests)."""
 
 from __future__ import annotations
 
@@ -32,6 +32,21 @@ def _preset_overrides() -> dict[str, dict[str, dict[str, Any]]]:
             "replay": dict(capacity=20_000, min_size=500, samples_per_insert=6.4),
             "eval": dict(episodes=8, interval_updates=500),
         },
+        "paper-cpu": {
+            # The paper's own world (env and the reported reward exactly `paper`'s; only the
+            # learner-only potential shaping is added) with learning settings that train on a CPU:
+            # the shared satellite encoder and batch 64 / width 128 take an update from 540 to
+            # 28 GFLOP (docs/results.md, "the paper world"), station features and the ε-flight to a
+            # station from `small`, and the learning rate annealed to a tenth over the run against
+            # the validation churn of a constant one (../shared/notes: 0.883 → 0.812 at the end).
+            "reward": dict(battery_potential=20.0, station_potential=200.0, shaping_discount=0.99),
+            "model": dict(hidden=128, head_dim=32, shared_satellite=True, station_features=True),
+            "learning": dict(batch_size=64, episodes=640, lr=3e-4, alpha_lr=3e-4, gamma=0.99,
+                             lr_final_fraction=0.1, reward_scale=0.1, target_update_interval=50,
+                             precision="auto", explore_to_station_below=0.3),
+            "replay": dict(capacity=20_000, min_size=500, samples_per_insert=6.4),
+            "eval": dict(episodes=16, interval_updates=500),
+        },
         "tiny": {
             # A zoomed-out world for tests: radii at scale 1 are enlarged so that at s = 0.3 a UAV
             # sees PoIs beyond its coverage disc (R_obs 9, R_cov 4), and the battery outlasts an
@@ -54,7 +69,7 @@ PRESETS = tuple(_preset_overrides())
 
 
 def preset(name: str) -> Config:
-    """A complete, validated config for ``paper``, ``small`` or ``tiny``."""
+    """A complete, validated config for ``paper``, ``paper-cpu``, ``small`` or ``tiny``."""
     table = _preset_overrides()
     if name not in table:
         raise ConfigError(f"preset: unknown preset {name!r}; choose one of {', '.join(table)}")

@@ -203,6 +203,10 @@ class LearningConfig:
     """Discount."""
     lr: float = 1e-4
     """Adam learning rate."""
+    lr_final_fraction: float = 1.0
+    """The learning rates (networks and temperature) fall linearly with the share of training
+    done, from ``lr`` to ``lr_final_fraction``·``lr`` at the end (CleanRL's ``anneal_lr``; 1 =
+    constant, as the paper). Read from the episode counters, so a resumed run continues it."""
     batch_size: int = 256
     """Joint transitions (one env step, all agents) per update."""
     target_update_interval: int = 20

@@ -107,7 +107,8 @@ def validate(cfg: Config) -> None:
     _check(ln.device in ("auto", "cpu", "cuda"), "learning.device",
            f"must be auto, cpu or cuda, got {ln.device!r}")
     for name in ("target_entropy_fraction", "epsilon_start", "epsilon_end", "epsilon_soft_floor",
-                 "epsilon_decay_fraction", "explore_to_station_below", "demo_margin_below"):
+                 "epsilon_decay_fraction", "explore_to_station_below", "demo_margin_below",
+                 "lr_final_fraction"):
         _fraction(ln, "learning", name)
     _check(0.0 <= ln.demo_fraction < 1.0, "learning.demo_fraction",
            f"must be in [0, 1), got {ln.demo_fraction}")

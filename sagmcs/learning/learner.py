@@ -249,6 +249,10 @@ class QLearner(Learner):
     def temperature(self) -> float:
         return float(self.alpha.detach())
 
+    def scheduled_optimizers(self):
+        ln = self.cfg.learning
+        return [(self.optimizer, ln.lr), (self.alpha_optimizer, ln.alpha_lr)]
+
 
 class MaacLearner(Learner):
     """MAAC: decentralised soft actors and a centralised attention critic (Iqbal & Sha 2019),
@@ -313,6 +317,9 @@ class MaacLearner(Learner):
     @property
     def temperature(self) -> float:
         return self.alpha_value
+
+    def scheduled_optimizers(self):
+        return [(self.optimizer, self.cfg.learning.lr)]
 
 
 def make_learner(cfg: Config) -> Learner:

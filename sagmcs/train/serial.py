@@ -70,6 +70,7 @@ def train_serial(cfg: Config, run_dir: str | Path, resume: bool = False,
             loop.acted(E, E * T, parts.store(episodes, final), parts.actor.epsilon)
             # ---------------------------------------------------------- 4. learning
             due = parts.updates_due()
+            parts.learner.set_progress(loop.progress())
             for _ in range(due):
                 stats = parts.learner.update(parts.sample())
                 loop.learned(parts.learner.updates, parts.learner.updates, stats,
