@@ -7,9 +7,9 @@ import os
 import platform
 import subprocess
 import time
-import warnings
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -42,7 +42,9 @@ def machine_info() -> dict[str, str]:
                 break
     except OSError:
         pass
-    return {"cpu": cpu, "cores": str(os.cpu_count()), "python": platform.python_version(),
+    import torch
+    return {"cpu": cpu, "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "cores": str(os.cpu_count()), "python": platform.python_version(),
             "commit": commit or "unknown"}
 
 
@@ -104,6 +106,16 @@ def _sample_batch_source(cfg: Config, hidden_size: int, episodes: int = 4):
     return replay
 
 
+def _precisions(out: dict[str, Any], device) -> list[tuple[str, bool]]:
+    """(name, autocast on) of the precisions to time on ``device``: fp32, and bf16 where it is
+    native; ``out`` records whether bf16 was timed and, where not, why (an AVX2-only CPU)."""
+    from sagmcs.learning.learner import bf16_missing, native_bf16
+    out["bf16_supported"] = native_bf16(device)
+    if not out["bf16_supported"]:
+        out["bf16_unsupported"] = bf16_missing(device)
+    return [("fp32", False)] + ([("bf16", True)] if out["bf16_supported"] else [])
+
+
 def bench_inference(cfg: Config, num_envs: int) -> dict[str, float]:
     """Agent-forwards/s of the acting network for num_envs·U agents in one pass."""
     import torch
@@ -116,7 +128,7 @@ def bench_inference(cfg: Config, num_envs: int) -> dict[str, float]:
     hidden = model.initial_hidden(num_envs, env.num_agents) if getattr(model, "hidden_size", 0) else None
     agents = num_envs * env.num_agents
     out = {"num_envs": num_envs, "agents_per_forward": agents, "threads": torch.get_num_threads()}
-    for name, enabled in (("fp32", False), ("bf16", True)):
+    for name, enabled in _precisions(out, torch.device("cpu")):
         def forward():
             with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=enabled):
                 model(inp, hidden)
@@ -135,11 +147,9 @@ def bench_learner(cfg: Config, seconds: float = 3.0) -> dict[str, float]:
     runs_as = resolve_precision(ln.precision, learner_device(ln.device))
     out: dict[str, float] = {"batch_size": ln.batch_size, "threads": torch.get_num_threads(),
                              "precision": f"{ln.precision} → {runs_as}"}
-    for name in ("fp32", "bf16"):
+    for name, _ in _precisions(out, learner_device(ln.device)):
         run_cfg = replace(cfg, learning=replace(cfg.learning, precision=name))
-        with warnings.catch_warnings():        # bf16 is measured here even where it is emulated
-            warnings.simplefilter("ignore", RuntimeWarning)
-            learner = make_learner(run_cfg)
+        learner = make_learner(run_cfg)
         replay = _sample_batch_source(run_cfg, getattr(learner.model, "hidden_size", 0))
         rng = np.random.default_rng(0)
         # a new batch for every update, as in training (the allocator's behaviour differs from

@@ -282,6 +282,7 @@ def run_from_args(args) -> int:
     from sagmcs.cli.common import UsageError, config_from_args, stop_on_signals
     from sagmcs.cli.train_commands import report_training
     from sagmcs.config import ConfigError
+    from sagmcs.learning.learner import check_precision
     from services.flags import CONFIG_PORT
     from services.grpc_server import security_from_args
 
@@ -291,6 +292,7 @@ def run_from_args(args) -> int:
             if getattr(args, flag) is not None:
                 args.set = (args.set or []) + [f"services.{flag}={getattr(args, flag)}"]
         cfg = with_episodes(config_from_args(args), args.episodes)
+        check_precision(cfg)
         host = args.host or cfg.services.bind_host
         metrics_port = cfg.services.metrics_port if args.metrics_port == CONFIG_PORT else args.metrics_port
         grpc_port = cfg.services.grpc_port if args.grpc_port == CONFIG_PORT else args.grpc_port

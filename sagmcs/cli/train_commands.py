@@ -24,12 +24,14 @@ def _reference_rows(cfg: Config, episodes: int, seed: int, dropout=None):
 def cmd_train(args) -> int:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from sagmcs.learning.learner import check_precision
     from sagmcs.train.serial import train_serial, with_episodes
     if not args.serial:
         raise UsageError("train: the distributed Ray trainer lives in the service layer; run the "
                          "installed `sagmcs` console script (or `python -m sagmcs`), or pass "
                          "--serial")
     cfg = with_episodes(config_from_args(args), args.episodes)
+    check_precision(cfg)
     run_dir = Path(args.run_dir or f"runs/{cfg.preset}-{time.strftime('%Y%m%d-%H%M%S')}")
     columns = (TextColumn("[bold]train[/]"), BarColumn(), TextColumn("{task.completed}/{task.total} ep"),
                TextColumn("{task.fields[status]}"), TimeElapsedColumn())

@@ -10,13 +10,12 @@ sampled batches into updates.
 from __future__ import annotations
 
 import copy
-import warnings
 from typing import Any
 
 import numpy as np
 import torch
 
-from sagmcs.config import Config
+from sagmcs.config import Config, ConfigError
 from sagmcs.core import Learner
 from sagmcs.env.physics import NUM_ACTIONS
 from sagmcs.learning import losses
@@ -108,14 +107,30 @@ def native_bf16(device: torch.device) -> bool:
 
 
 def resolve_precision(name: str, device: torch.device) -> str:
-    """``learning.precision`` as run on ``device``: auto is bf16 where it is native, else fp32."""
+    """``learning.precision`` as run on ``device``: auto is bf16 where it is native, else fp32;
+    an explicit bf16 where it is not native is refused with one line (ConfigError): emulated bf16
+    is about 10× slower than fp32, and oneDNN's bf16 kernels (the fused conv) do not run on a CPU
+    without AVX-512 at all."""
     if name == "auto":
         return "bf16" if native_bf16(device) else "fp32"
     if name == "bf16" and not native_bf16(device):
-        warnings.warn(f"learning.precision=bf16 on a {device.type} without bf16 hardware is "
-                      "emulated (about 10x slower than fp32); learning.precision=auto picks "
-                      "fp32 here", RuntimeWarning, stacklevel=3)
+        raise ConfigError(f"learning.precision=bf16: {bf16_missing(device)}; use auto (fp32 "
+                          "here) or fp32")
     return name
+
+
+def bf16_missing(device: torch.device) -> str:
+    """What ``device`` lacks for native bf16, in words (for the refusal and the benchmarks)."""
+    if device.type == "cuda":
+        return f"this GPU ({torch.cuda.get_device_name(device)}) has no bf16 support"
+    return (f"this CPU (torch's capability {torch.backends.cpu.get_cpu_capability()}) has no bf16 "
+            "arithmetic (AMX or AVX512-BF16)")
+
+
+def check_precision(cfg: Config) -> str:
+    """The precision ``cfg``'s learner will run, or its one-line refusal, at the command line
+    before a run directory or a cluster is touched."""
+    return resolve_precision(cfg.learning.precision, learner_device(cfg.learning.device))
 
 
 def _autocast(precision: str, device: torch.device):

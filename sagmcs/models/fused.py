@@ -53,8 +53,18 @@ if _FUSED_OP is not None:
 MIN_POSITIONS = 16_384
 
 
+def bf16_kernels() -> bool:
+    """Whether oneDNN runs bf16 convolutions on this CPU (it needs AVX512BW/VL/DQ or
+    AVX-NE-CONVERT; an AVX2-only CPU has neither, and the fused op then fails)."""
+    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
 def fusable(conv: nn.Conv2d, x: Tensor) -> bool:
-    """Whether ``conv_relu`` takes the fused kernel for this conv and input."""
+    """Whether ``conv_relu`` takes the fused kernel for this conv and input (under bf16 autocast
+    only where oneDNN has bf16 kernels: elsewhere the plain conv's own bf16 path runs)."""
+    if torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16 \
+            and not bf16_kernels():
+        return False
     return (_FUSED_OP is not None and x.device.type == "cpu" and x.dim() == 4
             and x.shape[0] * x.shape[2] * x.shape[3] >= MIN_POSITIONS
             and conv.bias is not None and conv.groups == 1 and tuple(conv.dilation) == (1, 1)

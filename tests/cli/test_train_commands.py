@@ -161,6 +161,25 @@ def test_a_run_dir_under_a_regular_file_is_one_line(tmp_path):
     assert blocker.read_text() == "root:x:0:0\n"
 
 
+@pytest.mark.parametrize("serial", [True, False])
+def test_bf16_on_a_cpu_without_it_is_refused_before_the_run_dir_is_made(tmp_path, monkeypatch,
+                                                                        capsys, serial):
+    """The capability probe of an AVX2-only CPU: an explicit bf16 is one line and exit 2, no run
+    directory and no Ray cluster; auto trains in fp32 there (test_learner.py)."""
+    import torch
+    from services.cli import main
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False)
+    run_dir = tmp_path / "run"
+    args = ["train", "--preset", "tiny", "--run-dir", str(run_dir), "--set",
+            "learning.precision=bf16"] + (["--serial"] if serial else [])
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("sagmcs") and err.count("\n") == 1
+    assert "error: learning.precision=bf16: this CPU" in err
+    assert not run_dir.exists()
+
+
 def test_an_os_error_while_training_is_one_line(monkeypatch, capsys):
     """A full disk mid-run (here: on the first checkpoint) ends with one line and status 1."""
     import sagmcs.train.serial

@@ -215,9 +215,13 @@ def test_auto_precision_is_bf16_only_where_the_cpu_has_it(monkeypatch, native, e
     assert load_config("small").learning.precision == "auto"
 
 
-def test_explicit_bf16_without_hardware_warns_and_is_kept(monkeypatch):
+def test_explicit_bf16_without_hardware_is_refused_in_one_line(monkeypatch):
+    from sagmcs.config import ConfigError
     from sagmcs.learning.learner import resolve_precision
     monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False)
     monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False)
-    with pytest.warns(RuntimeWarning, match="emulated"):
-        assert resolve_precision("bf16", torch.device("cpu")) == "bf16"
+    with pytest.raises(ConfigError, match=r"^learning.precision=bf16: this CPU .* no bf16 "
+                                          r"arithmetic .*; use auto \(fp32 here\) or fp32$"):
+        resolve_precision("bf16", torch.device("cpu"))
+    with pytest.raises(ConfigError):
+        make_learner(load_config("tiny", ["learning.precision=bf16"]))

@@ -127,13 +127,19 @@ def test_optimisers_use_the_configured_learning_rates(kind):
         assert [g["lr"] for g in learner.alpha_optimizer.param_groups] == [5e-4]
 
 
+@pytest.fixture
+def bf16_anywhere(monkeypatch):
+    """bf16 accepted on any CPU: where it is not native (an AVX2-only CPU) it runs emulated, on
+    the plain conv's bf16 path; what these tests check is the wiring, not the speed."""
+    if not native_bf16(torch.device("cpu")):
+        monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: True)
+
+
 @pytest.mark.parametrize("kind", ["ms_sdrgn", "maac"])
-def test_bf16_reaches_every_network_call_of_both_learners(kind):
+def test_bf16_reaches_every_network_call_of_both_learners(kind, bf16_anywhere):
     losses_by_precision = {}
     for name in ("fp32", "bf16"):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            _, learner, batch = _setup(f"learning.precision={name}", kind=kind)
+        _, learner, batch = _setup(f"learning.precision={name}", kind=kind)
         assert learner.precision == name
         torch.manual_seed(1)
         stats = learner.update(batch)
@@ -146,10 +152,8 @@ def test_bf16_reaches_every_network_call_of_both_learners(kind):
 @pytest.mark.parametrize("kind, nets", [("ms_sdrgn", ("model", "target")),
                                         ("maac", ("model.actor", "model.critic", "target.actor",
                                                   "target.critic"))])
-def test_every_network_call_of_an_update_runs_under_autocast_in_bf16(kind, nets):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        _, learner, batch = _setup("learning.precision=bf16", kind=kind)
+def test_every_network_call_of_an_update_runs_under_autocast_in_bf16(kind, nets, bf16_anywhere):
+    _, learner, batch = _setup("learning.precision=bf16", kind=kind)
     calls = []
 
     def record(name, fn):
@@ -222,3 +226,19 @@ def test_demo_margin_mask_thresholds():
     assert _margin(learner, battery * 2, 1.0, demo=(False, True)) == pytest.approx(1.25)
     assert _margin(learner, [[1.0, 0.5, 0.3, 0.1], [0.0] * 4], 0.3,
                    demo=(True, False)) == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("kind", ["ms_sdrgn", "maac"])
+def test_learning_rates_fall_linearly_with_progress_to_the_final_fraction(kind):
+    learner = make_learner(load_config("tiny", [f"model.kind={kind}", "learning.lr=2e-4",
+                                                "learning.alpha_lr=5e-4",
+                                                "learning.lr_final_fraction=0.1"]))
+    optimisers = [(learner.optimizer, 2e-4)] + ([] if kind == "maac" else
+                                                [(learner.alpha_optimizer, 5e-4)])
+    for progress, scale in ((0.0, 1.0), (0.5, 0.55), (1.0, 0.1), (1.7, 0.1)):
+        learner.set_progress(progress)
+        for optimizer, lr in optimisers:
+            assert [g["lr"] for g in optimizer.param_groups] == [pytest.approx(lr * scale)]
+    constant = make_learner(load_config("tiny", [f"model.kind={kind}", "learning.lr=2e-4"]))
+    constant.set_progress(0.9)
+    assert [g["lr"] for g in constant.optimizer.param_groups] == [pytest.approx(2e-4)]

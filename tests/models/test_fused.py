@@ -15,6 +15,11 @@ from tests.learning.test_learner import _replay
 
 pytestmark = pytest.mark.skipif(fused._FUSED_OP is None, reason="this torch has no oneDNN conv")
 fused_op = fused._FUSED_OP
+#: oneDNN's bf16 kernels (AVX512BW/VL/DQ or AVX-NE-CONVERT): an AVX2-only CPU has none, and the
+#: tests of the fused kernel's bf16 numerics cannot run there; the probe-patched test below checks
+#: what such a CPU does instead.
+needs_bf16_kernels = pytest.mark.skipif(not fused.bf16_kernels(),
+                                        reason="oneDNN has no bf16 kernels on this CPU (AVX2 only)")
 
 
 def _grads(conv, x, run):
@@ -26,7 +31,7 @@ def _grads(conv, x, run):
 
 
 @pytest.mark.parametrize("stride", [1, 2])
-@pytest.mark.parametrize("bf16", [False, True])
+@pytest.mark.parametrize("bf16", [False, pytest.param(True, marks=needs_bf16_kernels)])
 def test_conv_relu_matches_conv_then_relu_in_values_and_gradients(stride, bf16):
     torch.manual_seed(0)
     conv = nn.Conv2d(3, 8, 3, stride, padding=1)
@@ -39,6 +44,24 @@ def test_conv_relu_matches_conv_then_relu_in_values_and_gradients(stride, bf16):
     for got, want in zip(fused_out, plain_out):     # the same oneDNN kernels: equal bits
         torch.testing.assert_close(got, want, rtol=0, atol=0)
     assert (fused_out[0] == 0).any() and (fused_out[0] > 0).any()       # the mask was exercised
+
+
+def test_without_onednn_bf16_kernels_bf16_autocast_takes_the_plain_conv(monkeypatch):
+    """An AVX2-only CPU (probe patched): under bf16 autocast the fused op, which would fail
+    there, is never called; fp32 still takes it."""
+    monkeypatch.setattr(fused, "bf16_kernels", lambda: False)
+    calls = []
+    monkeypatch.setattr(fused, "_FUSED_OP", lambda *a: calls.append(1) or fused_op(*a))
+    conv = nn.Conv2d(3, 8, 3, padding=1)
+    x = torch.randn(256, 3, 9, 9)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        assert not fusable(conv, x)
+        y = conv_relu(conv, x)
+        torch.testing.assert_close(y, torch.relu(conv(x)), rtol=0, atol=0)
+    assert not calls and y.dtype == torch.bfloat16
+    assert fusable(conv, x)
+    conv_relu(conv, x)
+    assert calls
 
 
 def test_conv_relu_backward_runs_when_the_input_needs_no_gradient():
@@ -92,8 +115,9 @@ def test_grid_encoder_flattens_channels_last_like_the_reference_nchw_flatten():
                                rtol=1e-5, atol=1e-6)
 
 
-@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+@pytest.mark.parametrize("precision", ["fp32", pytest.param("bf16", marks=needs_bf16_kernels)])
 def test_learner_updates_are_the_same_with_and_without_the_fused_kernel(precision, monkeypatch):
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: True)   # emulated is fine
     cfg = load_config("tiny", ["learning.batch_size=32", f"learning.precision={precision}"])
     calls = []
     monkeypatch.setattr(fused, "_FUSED_OP", lambda *a: calls.append(1) or fused_op(*a))
