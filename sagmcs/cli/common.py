@@ -9,6 +9,7 @@ import sys
 from contextlib import contextmanager
 
 from sagmcs.config import PRESETS, Config, load_config
+from sagmcs.train.loop import STOP_SIGNALS
 
 
 class UsageError(Exception):
@@ -70,9 +71,6 @@ def port(text: str) -> int:
 
 def int_list(text: str) -> list[int]:
     return [positive_int(part) for part in text.split(",") if part.strip()]
-
-
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 @contextmanager

@@ -216,6 +216,10 @@ class LearningConfig:
     checkpoint_interval_s: float = 120.0
     """Seconds between periodic checkpoints (latest.pt); the first comes right after the first
     updates, so a run killed early still resumes."""
+    checkpoint_replay: bool = True
+    """latest.pt holds the replay's contents too (about 7 kB per stored env step), so that a
+    resumed run continues exactly, with no refill wait; false: small checkpoints, and a resumed
+    run refills its replay from scratch."""
     alpha_init: float = 0.1
     """Initial temperature α."""
     alpha_lr: float = 1e-4

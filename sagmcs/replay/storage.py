@@ -184,6 +184,45 @@ class CompactReplay:
                 "episodes_added": self._episodes_added, "steps_added": self._steps_added,
                 "nbytes": self.nbytes(), "stored_nbytes": self.stored_nbytes()}
 
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        """The live contents, oldest first, as tensors (``torch.load(weights_only=True)`` reads
+        them), the counters and the replay's own generator: :meth:`load_state_dict` of it into a
+        replay of the same shapes samples exactly what this one would."""
+        import torch
+        rows = (self._head + np.arange(self._used)) % self.capacity
+        live = np.asarray(self._live, dtype=np.int64)
+        renumber = np.zeros(max(self._num_slots, 1), np.int32)
+        renumber[live] = np.arange(len(live), dtype=np.int32)
+        stored = {name: renumber[arr[rows]] if name == "slot" else arr[rows]
+                  for name, arr in self._rows.items()}
+        return {"rows": {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in stored.items()},
+                "slots": {k: torch.from_numpy(np.ascontiguousarray(v[live]))
+                          for k, v in self._slots.items()},
+                "episodes_added": self._episodes_added, "steps_added": self._steps_added,
+                "rng": self._rng.bit_generator.state}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Replaces the contents with those of :meth:`state_dict` (live rows from ring row 0)."""
+        rows = {k: np.asarray(v) for k, v in state["rows"].items()}
+        slots = {k: np.asarray(v) for k, v in state["slots"].items()}
+        used, live = len(rows["slot"]), len(slots["length"])
+        if set(rows) != set(self._rows) or set(slots) != set(self._slots) or used > self.capacity:
+            raise ValueError(f"load_state_dict: a replay of {used} steps and fields "
+                             f"{sorted(rows)} does not fit this one ({self.capacity} steps)")
+        while self._num_slots < live + 1:
+            self._grow_slots(2 * self._num_slots)
+        for name, arr in self._rows.items():
+            arr[:used] = rows[name]
+        for name, arr in self._slots.items():
+            arr[:live] = slots[name]
+        self._live = deque(range(live))
+        self._free = list(range(self._num_slots - 1, live - 1, -1))
+        self._head, self._used = 0, used
+        self._episodes_added = int(state["episodes_added"])
+        self._steps_added = int(state["steps_added"])
+        self._rng.bit_generator.state = state["rng"]
+
     # ------------------------------------------------------------------ insertion
     def add(self, episode: Episode) -> None:
         """Insert one episode, evicting the oldest episodes as needed."""

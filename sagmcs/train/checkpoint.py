@@ -23,16 +23,20 @@ class CheckpointError(ValueError):
 
 def save_checkpoint(path: str | Path, cfg: Config, learner_state: dict[str, Any],
                     counters: dict[str, int], rng_state: dict[str, Any],
-                    replay_ratio: dict[str, int] | None = None) -> Path:
+                    replay_ratio: dict[str, int] | None = None,
+                    replay: dict[str, Any] | None = None) -> Path:
     """Writes a resumable checkpoint atomically: config, learner state, counters, RNG streams
-    (``numpy``, ``torch`` and, for the serial trainer, ``actor``) and the serial trainer's
-    replay-ratio bookkeeping."""
+    (``numpy``, ``torch`` and, for the serial trainer, ``actor``), the serial trainer's
+    replay-ratio bookkeeping and the replay's contents (``replay``: a dict of
+    ``CompactReplay.state_dict()``s, e.g. ``{"replay": …}`` or one per shard)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {"format": FORMAT, "config": cfg.to_dict(), "learner": learner_state,
                "counters": dict(counters), "rng": rng_state}
     if replay_ratio is not None:
         payload["replay_ratio"] = dict(replay_ratio)
+    if replay is not None:
+        payload["replay"] = replay
     atomic_write(path, lambda f: torch.save(payload, f))
     return path
 
@@ -46,7 +50,8 @@ def load_checkpoint(path: str | Path, expect: Config | None = None) -> tuple[Con
     if not path.is_file():
         raise CheckpointError(f"checkpoint: no such file {path}")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
+        # memory-mapped: a checkpoint's replay is read only by a resume, not by evaluate
+        payload = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
     except Exception as exc:  # truncated zip, pickle errors, disallowed globals
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise CheckpointError(f"checkpoint: {path} is truncated or corrupt ({reason[:120]})") from None

@@ -21,6 +21,9 @@ driver drives the same object from the results its actors send back. The canonic
 
 from __future__ import annotations
 
+import contextlib
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -30,6 +33,31 @@ import numpy as np
 from sagmcs.config import Config
 from sagmcs.env.metrics import DIAGNOSTIC_NAMES, METRIC_NAMES
 from sagmcs.train.rundir import RunDir
+
+
+#: The signals a training command stops on (Ctrl-C, Kubernetes, systemd, a closed terminal).
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+@contextlib.contextmanager
+def stop_deferred():
+    """Holds back a stop signal until the block is done, then raises it again for the handler
+    installed before (``sagmcs.cli.common.stop_on_signals``: a KeyboardInterrupt), so that the
+    phases inside (storing, learning, evaluation, checkpoint) end at a clean boundary. Off the
+    main thread, where no handler runs, it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[int] = []
+    previous = {s: signal.signal(s, lambda signum, frame: held.append(signum))
+                for s in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for s, old in previous.items():
+            signal.signal(s, old)
+        if held:
+            signal.raise_signal(held[0])
 
 
 @dataclass

@@ -8,6 +8,7 @@ dataclass, a docstring per field). The same seed gives the same run.
 
 from __future__ import annotations
 
+import sys
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Callable
@@ -26,7 +27,7 @@ from sagmcs.replay import CompactReplay, RateLimiter
 from sagmcs.rollout import evaluate_policy, play_episodes
 from sagmcs.seeds import episode_seed
 from sagmcs.train import checkpoint as ckpt
-from sagmcs.train.loop import Counters, TrainingLoop, TrainResult
+from sagmcs.train.loop import Counters, TrainingLoop, TrainResult, stop_deferred
 from sagmcs.train.rundir import RunDir
 
 
@@ -62,28 +63,35 @@ def train_serial(cfg: Config, run_dir: str | Path, resume: bool = False,
     try:
         while not loop.acting_done():
             # ---------------------------------------------------------- 2. acting
+            # a stop while acting drops the batch: the checkpoint is of the boundary before it
+            boundary = parts.acting_rng_state()
             parts.actor.set_progress(loop.progress())
-            episodes, final = play_episodes(parts.env, parts.policy,
-                                            episode_seed(cfg.learning.seed, counters.episodes // E),
-                                            parts.hidden_size, counters.weights_version)
-            # ---------------------------------------------------------- 3. storing
-            loop.acted(E, E * T, parts.store(episodes, final), parts.actor.epsilon)
-            # ---------------------------------------------------------- 4. learning
-            due = parts.updates_due()
-            parts.learner.set_progress(loop.progress())
-            for _ in range(due):
-                stats = parts.learner.update(parts.sample())
-                loop.learned(parts.learner.updates, parts.learner.updates, stats,
-                             parts.learner.temperature)
-            if due:
-                parts.publish()
-            # ---------------------------------------------------------- 5. evaluation, checkpoint
-            if loop.take_evaluation():
-                loop.record_evaluation(parts.evaluate(), counters.weights_version, parts.save_best)
-            if loop.checkpoint_due():
-                parts.save()
-                loop.checkpointed()
-            loop.record_training()
+            try:
+                episodes, final = play_episodes(parts.env, parts.policy,
+                                                episode_seed(cfg.learning.seed, counters.episodes // E),
+                                                parts.hidden_size, counters.weights_version)
+            except KeyboardInterrupt:
+                parts.restore_acting_rng_state(boundary)
+                raise
+            with stop_deferred():          # a stop from here on is taken at the next boundary
+                # ------------------------------------------------------ 3. storing
+                loop.acted(E, E * T, parts.store(episodes, final), parts.actor.epsilon)
+                # ------------------------------------------------------ 4. learning
+                due = parts.updates_due()
+                parts.learner.set_progress(loop.progress())
+                for _ in range(due):
+                    stats = parts.learner.update(parts.sample())
+                    loop.learned(parts.learner.updates, parts.learner.updates, stats,
+                                 parts.learner.temperature)
+                if due:
+                    parts.publish()
+                # ------------------------------------------------------ 5. evaluation, checkpoint
+                if loop.take_evaluation():
+                    loop.record_evaluation(parts.evaluate(), counters.weights_version, parts.save_best)
+                if loop.checkpoint_due():
+                    parts.save()
+                    loop.checkpointed()
+                loop.record_training()
     except KeyboardInterrupt:
         interrupted = True
     # ---------------------------------------------------------- 6. final checkpoint and table
@@ -108,10 +116,9 @@ class SerialParts:
         self.hidden_size = getattr(self.learner.model, "hidden_size", 0)
         self.replay = CompactReplay(cfg.env, cfg.replay.capacity, self.hidden_size, seed=ln.seed + 2)
         self.ratio = serial_rate_limiter(cfg)
-        self.counters = _restore(cfg, run, self.learner, self.actor, self.rng, self.ratio) \
-            if resume else Counters()
         self.env = SagMcsEnv(cfg.env, cfg.reward, num_envs=cfg.services.envs_per_actor, seed=0)
         self.demo = Demonstrations(cfg, self.env, self.hidden_size, seed=ln.seed + 3)
+        self.counters = _restore(cfg, run, self) if resume else Counters()
         self.policy = self.demo.wrap(self.actor)
         self.publish()
 
@@ -149,11 +156,27 @@ class SerialParts:
                                    self.cfg.eval.seed)
         return summarize(results)
 
+    def acting_rng_state(self) -> dict[str, Any]:
+        """What acting draws from (the env re-seeds itself from the counters every batch)."""
+        return {"actor": self.actor.rng.bit_generator.state, "torch": torch.get_rng_state()}
+
+    def restore_acting_rng_state(self, state: dict[str, Any]) -> None:
+        self.actor.rng.bit_generator.state = state["actor"]
+        torch.set_rng_state(state["torch"])
+
     def save(self, name: str = "latest.pt") -> None:
+        """latest.pt at a boundary between acting batches: learner, counters, RNG streams,
+        replay ratio and (``learning.checkpoint_replay``) the replays' contents."""
         rng = {"numpy": self.rng.bit_generator.state, "actor": self.actor.rng.bit_generator.state,
                "torch": torch.get_rng_state()}
+        replay = None
+        if self.cfg.learning.checkpoint_replay:
+            replay = {"replay": self.replay.state_dict()}
+            if self.demo.enabled:
+                replay["demo"] = self.demo.replay.state_dict()
         ckpt.save_checkpoint(self.run.checkpoints / name, self.cfg, self.learner.state_dict(),
-                             vars(self.counters), rng, replay_ratio=self.ratio.state_dict())
+                             vars(self.counters), rng, replay_ratio=self.ratio.state_dict(),
+                             replay=replay)
 
     def save_best(self, record: dict[str, Any]) -> None:
         """best.pt: a weights-only policy of the evaluated weights, as a distributed run's."""
@@ -170,18 +193,28 @@ def serial_rate_limiter(cfg: Config) -> RateLimiter:
                        cfg.replay.samples_per_insert, cfg.learning.batch_size)
 
 
-def _restore(cfg: Config, run: RunDir, learner, actor: NetworkActor, rng: np.random.Generator,
-             ratio: RateLimiter) -> Counters:
-    """Loads ``latest.pt`` into the learner, the RNG streams and the replay ratio."""
-    _, payload = ckpt.load_checkpoint(run.latest_checkpoint(), expect=cfg)
-    learner.load_state_dict(payload["learner"])
+def _restore(cfg: Config, run: RunDir, parts: SerialParts) -> Counters:
+    """Loads ``latest.pt`` into the learner, the RNG streams, the replay ratio and the replays;
+    a checkpoint without a replay (older, or ``learning.checkpoint_replay=false``) resumes with
+    an empty one and says so in one line."""
+    path = run.latest_checkpoint()
+    _, payload = ckpt.load_checkpoint(path, expect=cfg)
+    parts.learner.load_state_dict(payload["learner"])
     counters = Counters(**payload["counters"])
-    rng.bit_generator.state = payload["rng"]["numpy"]
+    parts.rng.bit_generator.state = payload["rng"]["numpy"]
     if "actor" in payload["rng"]:       # a distributed run's checkpoint has no serial actor
-        actor.rng.bit_generator.state = payload["rng"]["actor"]
+        parts.actor.rng.bit_generator.state = payload["rng"]["actor"]
     torch.set_rng_state(payload["rng"]["torch"])
-    ratio.load_state_dict(payload.get("replay_ratio") or {
+    parts.ratio.load_state_dict(payload.get("replay_ratio") or {
         "inserted": counters.env_steps, "sampled": counters.updates * cfg.learning.batch_size})
+    replay = payload.get("replay") or {}
+    if "replay" in replay:
+        parts.replay.load_state_dict(replay["replay"])
+        if parts.demo.enabled and "demo" in replay:
+            parts.demo.replay.load_state_dict(replay["demo"])
+    elif counters.env_steps:
+        print(f"sagmcs: notice: {path} holds no replay (an older checkpoint, or "
+              "learning.checkpoint_replay=false): it refills from scratch", file=sys.stderr)
     return counters
 
 

@@ -157,3 +157,52 @@ def test_bad_episodes_name_what_is_wrong():
     replay.add(ep)
     with pytest.raises(ValueError, match=r"\[-1, 2\]"):
         replay.sample(2, 0, sampler=lambda live, n, rng: np.array([-1, 2]))
+
+
+def _same_batches(a, b):
+    for key in a:
+        if isinstance(a[key], dict):
+            _same_batches(a[key], b[key])
+        elif a[key] is not None:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+@pytest.mark.parametrize("hidden_size", [0, 3])
+def test_a_restored_replay_samples_and_evicts_exactly_as_the_saved_one(tmp_path, hidden_size):
+    """Saved after the ring wrapped (an episode split across its end), loaded through torch.save
+    and weights-only torch.load into a fresh replay: the same batches from the replay's own
+    generator and from a given one, n-step included, and the same evictions afterwards."""
+    import torch
+
+    from tests.replay.test_replay import run_episodes
+    batches = [run_episodes("tiny", 2, hidden_size, seed=20 + s)[1] for s in range(4)]
+    cfg = load_config("tiny")
+    saved = CompactReplay(cfg.env, 100, hidden_size, seed=5)
+    for episode in batches[0] + batches[1] + batches[2][:1]:
+        saved.add(episode)
+    assert saved._head != 0                                   # the ring has wrapped
+    torch.save(saved.state_dict(), tmp_path / "replay.pt")
+    restored = CompactReplay(cfg.env, 100, hidden_size, seed=99)
+    restored.load_state_dict(torch.load(tmp_path / "replay.pt", weights_only=True))
+    assert len(restored) == len(saved) and restored.stats() == saved.stats()
+    for _ in range(3):
+        _same_batches(saved.sample(16), restored.sample(16))
+        _same_batches(saved.sample(8, 7, n_step=3, gamma=0.9), restored.sample(8, 7, n_step=3, gamma=0.9))
+    for episode in batches[2][1:] + batches[3]:
+        saved.add(episode)
+        restored.add(episode)
+        _same_batches(saved.sample(32, 3), restored.sample(32, 3))
+    assert restored.stats() == saved.stats()
+
+
+def test_a_replay_state_of_other_shapes_is_refused():
+    from tests.replay.test_replay import run_episodes
+    cfg, episodes, _ = run_episodes("tiny", 2, 3, seed=1)
+    small = CompactReplay(cfg.env, 60, 3)
+    big = CompactReplay(cfg.env, 200, 3)
+    for episode in episodes:
+        big.add(episode)
+    with pytest.raises(ValueError, match="does not fit"):
+        small.load_state_dict(big.state_dict())
+    with pytest.raises(ValueError, match="does not fit"):
+        CompactReplay(cfg.env, 200, 0).load_state_dict(big.state_dict())

@@ -82,15 +82,23 @@ def test_resume_continues_counters(tmp_path):
     assert len(evals) == second.counters.evaluations
 
 
-def test_a_resumed_run_records_the_checkpointed_temperature_before_its_first_update(tmp_path):
-    """The replay refills after a resume (min_size 40 = two episode batches), so the first
-    resumed record comes before any update: its α is the checkpoint's, not alpha_init."""
-    cfg = quick_cfg("replay.min_size=40", "learning.alpha_init=0.3", episodes=6)
+def test_a_resumed_run_records_the_checkpointed_temperature_before_its_first_update(tmp_path,
+                                                                                    capsys):
+    """Without the replay in the checkpoint (learning.checkpoint_replay=false, as an older
+    checkpoint) it refills after a resume (min_size 40 = two episode batches), with a one-line
+    notice, so the first resumed record comes before any update: its α is the checkpoint's, not
+    alpha_init."""
+    cfg = quick_cfg("replay.min_size=40", "learning.alpha_init=0.3",
+                    "learning.checkpoint_replay=false", episodes=6)
     train_serial(with_episodes(cfg, 6), tmp_path / "run")
     _, payload = ckpt.load_checkpoint(tmp_path / "run" / "checkpoints" / "latest.pt")
     before = [json.loads(x) for x in (tmp_path / "run" / "training.jsonl").read_text().splitlines()]
     assert before[-1]["updates"] > 0 and before[-1]["alpha"] != pytest.approx(0.3)
+    assert "replay" not in payload
+    capsys.readouterr()
     train_serial(with_episodes(cfg, 8), tmp_path / "run", resume=True)
+    notice = capsys.readouterr().err.splitlines()
+    assert len(notice) == 1 and "holds no replay" in notice[0] and "refills" in notice[0]
     rows = [json.loads(x) for x in (tmp_path / "run" / "training.jsonl").read_text().splitlines()]
     first = rows[len(before)]
     assert first["episode"] == 8 and first["updates"] == before[-1]["updates"]   # none yet
@@ -310,12 +318,10 @@ def test_an_interrupted_and_resumed_run_ends_as_an_uninterrupted_one(tmp_path, k
     """Stopped after 4 of 8 episodes and resumed, a run ends with the learner, RNG states and
     evaluations of the same run done in one go (the trainer is deterministic for a seed).
 
-    The replay is not checkpointed: a resumed run refills it. With replay.capacity = one episode
-    batch (E·T = 2·10 steps = replay.min_size) both runs sample from exactly the latest episodes,
-    so the replay's loss does not break the comparison. MAAC also samples with torch's RNG."""
-    cfg = quick_cfg("replay.capacity=20", f"model.kind={kind}", "learning.target_update_interval=3",
-                    episodes=8)
-    assert cfg.services.envs_per_actor * cfg.env.episode_length == cfg.replay.capacity
+    The replay is checkpointed and restored (its capacity, 200 steps, holds every episode: the
+    resumed run samples from the stopped run's episodes). MAAC also samples with torch's RNG."""
+    cfg = quick_cfg(f"model.kind={kind}", "learning.target_update_interval=3",
+                    "replay.capacity=200", episodes=8)
     whole = train_serial(cfg, tmp_path / "whole")
 
     def stop(row):
@@ -324,6 +330,8 @@ def test_an_interrupted_and_resumed_run_ends_as_an_uninterrupted_one(tmp_path, k
 
     part = train_serial(cfg, tmp_path / "parts", on_progress=stop)
     assert part.interrupted and part.counters.episodes == 4 and part.counters.updates > 0
+    stored = ckpt.load_checkpoint(tmp_path / "parts" / "checkpoints" / "latest.pt")[1]["replay"]
+    assert len(stored["replay"]["rows"]["slot"]) == 4 * cfg.env.episode_length
     resumed = train_serial(cfg, tmp_path / "parts", resume=True)
     assert resumed.counters == whole.counters and resumed.final == whole.final
     a = ckpt.load_checkpoint(tmp_path / "whole" / "checkpoints" / "latest.pt")[1]
@@ -350,3 +358,47 @@ def test_serial_trainer_obeys_the_replay_ratio(tmp_path, spi):
     assert sampled / c.env_steps == pytest.approx(spi, abs=(min_size * spi + B) / c.env_steps)
     # credit = (inserted − min_size)·spi + one batch of slack − sampled, as in a replay shard
     assert c.updates == int(((c.env_steps - min_size) * spi + B) // B)
+
+
+def test_a_run_stopped_by_sigterm_at_a_random_moment_resumes_to_bit_identical_weights(tmp_path):
+    """Exact resume: `sagmcs train --serial` (one thread) stopped by SIGTERM at a random moment
+    (drawn from the test seed, anywhere from acting to checkpointing) and resumed ends with the
+    very weights, optimiser state and RNG streams of the same run left alone."""
+    import random
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    args = ["-m", "sagmcs", "train", "--serial", "--preset", "tiny", "--json", "--episodes", "60"]
+    for item in QUICK + ["learning.target_update_interval=3", "learning.lr_final_fraction=0.2"]:
+        args += ["--set", item]
+    env = {**__import__("os").environ, "OMP_NUM_THREADS": "1"}
+
+    def train(run, *extra):
+        return subprocess.Popen([sys.executable, *args, "--run-dir", str(run), *extra], env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    whole = train(tmp_path / "whole")
+    assert whole.wait(timeout=300) == 0, whole.stderr.read()[-2000:]
+    parts = train(tmp_path / "parts")
+    rows = tmp_path / "parts" / "training.jsonl"
+    deadline = time.monotonic() + 240
+    while not rows.is_file() and time.monotonic() < deadline and parts.poll() is None:
+        time.sleep(0.01)
+    time.sleep(random.uniform(0.0, 3.0))          # into the run: acting, learning, evaluating
+    parts.send_signal(signal.SIGTERM)
+    out, err = parts.communicate(timeout=240)
+    assert parts.returncode == 128 + signal.SIGTERM, (
+        f"the run ended before the stop (status {parts.returncode}): {err[-500:]}")
+    stopped_at = torch.load(tmp_path / "parts" / "checkpoints" / "latest.pt",
+                            weights_only=True)["counters"]["episodes"]
+    assert 0 < stopped_at < 60
+    resumed = train(tmp_path / "parts", "--resume")
+    assert resumed.wait(timeout=300) == 0, resumed.stderr.read()[-2000:]
+    a = ckpt.load_checkpoint(tmp_path / "whole" / "checkpoints" / "latest.pt")[1]
+    b = ckpt.load_checkpoint(tmp_path / "parts" / "checkpoints" / "latest.pt")[1]
+    assert a["counters"] == b["counters"]
+    assert_same_state(b["learner"], a["learner"], f"learner (stopped at episode {stopped_at})")
+    assert_same_state(b["rng"], a["rng"], "rng")
+    assert_same_state(b["replay"], a["replay"], "replay")
