@@ -117,11 +117,14 @@ def train_distributed(cfg: Config, run_dir: str | Path, *, resume: bool = False,
     run.prepare(cfg, resume=resume, by_episodes=duration is None)
     started_ray = driving = False
     try:
+        payload = None
         if resume:      # a checkpoint that does not load: one line here, not a failed learner
             from sagmcs.train.checkpoint import load_checkpoint
-            load_checkpoint(run.latest_checkpoint(), expect=cfg)
+            _, payload = load_checkpoint(run.latest_checkpoint(), expect=cfg)
         started_ray = start_ray(address)
         service = build_service(cfg, run, resume, plan_cores(cfg))
+        if payload is not None:
+            restore_replay(service, payload, run.latest_checkpoint())
         with _endpoints(service, run, endpoints, cfg.services.bind_host) as (exporter, ports):
             counters = Counters()
             stored = ray.get(service.learner.handle.resumed_counters.remote()) if resume else {}
@@ -139,6 +142,20 @@ def train_distributed(cfg: Config, run_dir: str | Path, *, resume: bool = False,
     finally:
         if started_ray:
             ray.shutdown()
+
+
+def restore_replay(service: Service, payload: dict[str, Any], path: Path) -> None:
+    """Loads the checkpoint's shard contents into the new shards before any actor runs, so the
+    learner's first update needs no refill; without them (an older checkpoint, another shard
+    count, learning.checkpoint_replay=false) one line says that the replay refills."""
+    states = (payload.get("replay") or {}).get("shards")
+    if states is not None and len(states) == len(service.shards):
+        ray.get([s.handle.restore.remote(state) for s, state in zip(service.shards, states)])
+    elif payload.get("counters", {}).get("env_steps"):
+        why = "holds no replay" if states is None else f"holds {len(states)} replay shards, " \
+              f"not {len(service.shards)}"
+        print(f"sagmcs train: notice: {path} {why}: the replay refills from scratch",
+              file=sys.stderr)
 
 
 def _check_arguments(cfg: Config, duration: float | None, endpoints: Endpoints) -> None:
@@ -291,6 +308,8 @@ def run_from_args(args) -> int:
         for flag in ("envs_per_actor", "num_actors", "num_shards"):
             if getattr(args, flag) is not None:
                 args.set = (args.set or []) + [f"services.{flag}={getattr(args, flag)}"]
+        if getattr(args, "threads", None):
+            args.set = (args.set or []) + [f"services.learner_threads={args.threads}"]
         cfg = with_episodes(config_from_args(args), args.episodes)
         check_precision(cfg)
         host = args.host or cfg.services.bind_host

@@ -11,6 +11,7 @@ The weights version is the number of updates the weights have seen, as in the se
 from __future__ import annotations
 
 import os
+import sys
 import time
 from collections import deque
 from pathlib import Path
@@ -310,8 +311,20 @@ class LearnerActor:
         counters = {**counters, "updates": self.updates, "weights_version": self.version}
         ckpt.save_checkpoint(self.checkpoints / name, self.cfg, self.learner.state_dict(),
                              counters, {"numpy": self.rng.bit_generator.state,
-                                        "torch": torch.get_rng_state()})
+                                        "torch": torch.get_rng_state()},
+                             replay=self._shard_states() if name == "latest.pt" else None)
         return counters
+
+    def _shard_states(self) -> dict[str, Any] | None:
+        """Every shard's contents (``learning.checkpoint_replay``), or None when a shard does not
+        answer (being restarted): the checkpoint is then written without the replay."""
+        if not self.cfg.learning.checkpoint_replay:
+            return None
+        try:
+            return {"shards": ray.get([s.state.remote() for s in self.shards], timeout=120)}
+        except (ray.exceptions.RayError, ray.exceptions.GetTimeoutError) as exc:
+            print(f"learner: checkpoint without the replay ({type(exc).__name__})", file=sys.stderr)
+            return None
 
 
 __all__ = ["LearnerActor", "batches_per_call", "split"]

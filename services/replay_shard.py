@@ -143,5 +143,21 @@ class ReplayShard:
     async def pid(self) -> int:
         return os.getpid()
 
+    async def state(self) -> dict[str, Any]:
+        """The shard's contents and replay-ratio counts, for the learner's checkpoint."""
+        async with self._condition():
+            return {"replay": self.replay.state_dict(), "limiter": self.limiter.state_dict(),
+                    "episodes": self.episodes}
+
+    async def restore(self, state: dict[str, Any]) -> int:
+        """Loads a :meth:`state` (a resumed run's, before any insert); returns the size."""
+        cond = self._condition()
+        async with cond:
+            self.replay.load_state_dict(state["replay"])
+            self.limiter.load_state_dict(state["limiter"])
+            self.episodes = int(state["episodes"])
+            cond.notify_all()
+        return len(self.replay)
+
 
 __all__ = ["ReplayShard", "shard_capacity"]

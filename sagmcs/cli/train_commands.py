@@ -24,14 +24,18 @@ def _reference_rows(cfg: Config, episodes: int, seed: int, dropout=None):
 def cmd_train(args) -> int:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+    import torch
+
     from sagmcs.learning.learner import check_precision
     from sagmcs.train.serial import train_serial, with_episodes
+    from sagmcs.train.threads import training_threads
     if not args.serial:
         raise UsageError("train: the distributed Ray trainer lives in the service layer; run the "
                          "installed `sagmcs` console script (or `python -m sagmcs`), or pass "
                          "--serial")
     cfg = with_episodes(config_from_args(args), args.episodes)
     check_precision(cfg)
+    torch.set_num_threads(training_threads(args.threads))
     run_dir = Path(args.run_dir or f"runs/{cfg.preset}-{time.strftime('%Y%m%d-%H%M%S')}")
     columns = (TextColumn("[bold]train[/]"), BarColumn(), TextColumn("{task.completed}/{task.total} ep"),
                TextColumn("{task.fields[status]}"), TimeElapsedColumn())
@@ -177,6 +181,9 @@ def add_parsers(sub) -> dict:
     p.add_argument("--serial", action="store_true", help="everything in one process, no Ray")
     p.add_argument("--episodes", type=positive_int, help="training episodes in all (learning.episodes; with --resume the run's "
                         "new total, not episodes more)")
+    p.add_argument("--threads", type=positive_int,
+                   help="torch threads of the learner (default: the cores idle at the start, "
+                        "or OMP_NUM_THREADS; sets services.learner_threads for a Ray run)")
     p.add_argument("--run-dir", help="run directory (default runs/<preset>-<time>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --run-dir")
     p.add_argument("--tensorboard", action="store_true",

@@ -235,8 +235,19 @@ def test_resume_continues_counters(first_run, tmp_path):
     shutil.copytree(original, path)
     before = len((path / "training.jsonl").read_text().splitlines())
     _, payload = ckpt.load_checkpoint(path / "checkpoints" / "latest.pt")
-    result = train_distributed(quick_cfg(episodes=32), path, resume=True)
+    stored = [len(shard["replay"]["rows"]["slot"]) for shard in payload["replay"]["shards"]]
+    assert len(stored) == 2 and sum(stored) == payload["counters"]["env_steps"] == 240
+    rows = []
+    result = train_distributed(quick_cfg(episodes=32), path, resume=True, on_progress=rows.append)
     assert result.counters.episodes == 32 and result.counters.env_steps == 320
+    # the shards continue from the checkpoint's contents: no refill wait before the first update
+    first_sizes = {}
+    for row in rows:
+        for index, size in (row.get("replay_size") or {}).items():
+            first_sizes.setdefault(int(index), size)
+    assert sorted(first_sizes) == [0, 1]
+    assert all(first_sizes[i] >= stored[i] for i in (0, 1)), (first_sizes, stored)
+
     resumed = [json.loads(x) for x in (path / "training.jsonl").read_text().splitlines()[before:]]
     alpha = float(payload["learner"]["alpha"])
     for row in resumed:          # until the learner's first update: the checkpoint's α
@@ -303,6 +314,29 @@ def _episodes(cfg):
 
 def test_learner_splits_a_batch_across_shards():
     assert split(10, 3) == [4, 3, 3] and sum(split(7, 2)) == 7
+
+
+def test_a_restored_shard_serves_samples_at_once_and_keeps_its_ratio(cluster):
+    """A re-created shard loaded with a checkpointed one's state samples without a refill (a new
+    shard times out below min_size) and goes on with the saved shard's replay-ratio credit."""
+    cfg = quick_cfg()
+    episodes, hidden = _episodes(cfg)                  # 2 episodes of 10 steps
+    saved = ReplayShard.remote(cfg, 0, 200, hidden, 20, 1.0, 10.0)
+    fresh = ReplayShard.remote(cfg, 0, 200, hidden, 20, 1.0, 10.0)
+    restored = ReplayShard.remote(cfg, 0, 200, hidden, 20, 1.0, 10.0)
+    try:
+        assert ray.get(saved.insert.remote(episodes, 1.0)) is True  # 20 steps, credit 10
+        assert ray.get(saved.sample.remote(4, 0.2)) is not None     # credit 6
+        assert ray.get(restored.restore.remote(ray.get(saved.state.remote()))) == 20
+        assert ray.get(fresh.sample.remote(4, 0.2)) is None
+        batch = ray.get(restored.sample.remote(4, 0.2))
+        assert batch["actions"].shape[0] == 4 and (batch["weights_version"] == 3).all()
+        assert ray.get(restored.sample.remote(4, 0.2)) is None     # credit 2, as the saved one's
+        stats = ray.get(restored.stats.remote())
+        assert stats["size"] == 20 and stats["episodes"] == 2 and stats["inserted_steps"] == 20
+    finally:
+        for shard in (saved, fresh, restored):
+            ray.kill(shard)
 
 
 def test_replay_shard_rate_limits_with_timeouts(cluster):
