@@ -19,15 +19,32 @@ from sagmcs.env.metrics import METRIC_NAMES
 #: What ``sagmcs compare`` reports: the five metrics and the battery/collision diagnostics.
 COMPARE_METRICS = METRIC_NAMES + ("drained_share", "station_visits", "collisions")
 
+#: Quantities that cannot be negative (indices, shares, counts). Their 95 % interval is a
+#: percentile bootstrap of the mean (scipy.stats.bootstrap, fixed seed): it stays inside the
+#: values' range, where the t interval of a skewed, mostly-zero share or count went below 0. The
+#: reward, unbounded and near normal over 100 steps × U UAVs, keeps the t interval.
+NONNEGATIVE = frozenset(COMPARE_METRICS) - {"reward"}
 
-def describe(values: np.ndarray) -> dict[str, Any]:
-    """Mean, sample std, n and the t-based 95 % confidence interval of the mean."""
+
+def describe(values: np.ndarray, nonnegative: bool = False) -> dict[str, Any]:
+    """Mean, sample std, n and the 95 % confidence interval of the mean: t-based, or (for a
+    ``nonnegative`` quantity) a percentile bootstrap; ``ci_method`` says which."""
     x = np.asarray(values, dtype=np.float64)
     n = x.size
     mean = float(x.mean())
     std = float(x.std(ddof=1)) if n > 1 else 0.0
-    half = float(stats.t.ppf(0.975, n - 1) * std / np.sqrt(n)) if n > 1 else float("nan")
-    return {"mean": mean, "std": std, "n": int(n), "ci95": [mean - half, mean + half]}
+    if n < 2:
+        ci = [float("nan"), float("nan")]
+    elif nonnegative:
+        boot = stats.bootstrap((x,), np.mean, confidence_level=0.95, n_resamples=4999,
+                               method="percentile", vectorized=True,
+                               random_state=np.random.default_rng(0))
+        ci = [float(boot.confidence_interval.low), float(boot.confidence_interval.high)]
+    else:
+        half = float(stats.t.ppf(0.975, n - 1) * std / np.sqrt(n))
+        ci = [mean - half, mean + half]
+    return {"mean": mean, "std": std, "n": int(n), "ci95": ci,
+            "ci_method": "bootstrap" if nonnegative else "t"}
 
 
 def welch_p(a: np.ndarray, b: np.ndarray) -> float | None:
@@ -51,7 +68,7 @@ def compare(runs: list[tuple[str, dict[str, np.ndarray]]],
     for i, (label, result) in enumerate(runs):
         cells = {}
         for name in metrics:
-            cell = describe(result[name])
+            cell = describe(result[name], nonnegative=name in NONNEGATIVE)
             cell["p_vs_first"] = None if i == 0 else welch_p(result[name], first[name])
             cell["p_vs_greedy"] = (None if greedy is None or greedy is result
                                    else welch_p(result[name], greedy[name]))

@@ -244,7 +244,7 @@ def _endpoints(service: Service, run: RunDir, endpoints: Endpoints, default_host
     try:
         if metrics_port is not None:
             from services.metrics import MetricsExporter
-            exporter = MetricsExporter()
+            exporter = MetricsExporter(shards=len(service.shards))
             try:
                 exporter.port = ports["metrics_port"] = exporter.start_http(host, metrics_port)
             except OSError as exc:

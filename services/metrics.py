@@ -75,9 +75,12 @@ def _eval_mean(record: Mapping[str, Any], key: str) -> float | None:
 
 
 class MetricsExporter:
-    """The service's metrics on their own registry (never the process-global one)."""
+    """The service's metrics on their own registry (never the process-global one). Every family
+    is exposed from the first scrape: the evaluation and learner gauges read NaN until there is
+    an evaluation or an update (not a misleading 0), and ``sagmcs_replay_size`` has a series
+    per shard (``shards`` of them; NaN until the shard first reports)."""
 
-    def __init__(self, registry: CollectorRegistry | None = None):
+    def __init__(self, registry: CollectorRegistry | None = None, shards: int = 0):
         self.registry = registry if registry is not None else CollectorRegistry()
         r = self.registry
         self._lock = threading.Lock()
@@ -125,6 +128,12 @@ class MetricsExporter:
         self._totals = {k: 0.0 for k in self._counters}
         self._gauges = {"loss": self.learner_loss, "alpha": self.learner_alpha,
                         "entropy": self.policy_entropy, "weights_version": self.weights_version}
+        unknown = [*self.eval_gauges.values(), *self.eval_diagnostic_gauges.values(),
+                   *(self.eval_reward_term.labels(term=t) for t in REWARD_TERMS),
+                   self.learner_loss, self.learner_alpha, self.policy_entropy,
+                   *(self.replay_size.labels(shard=str(i)) for i in range(shards))]
+        for gauge in unknown:
+            gauge.set(math.nan)
         self._http = None
 
     # ------------------------------------------------------------------ updates

@@ -137,12 +137,20 @@ def _print_status(d: dict[str, Any]) -> None:
     con.print(counters)
     if d["components"]:
         comps = Table(title="components")
-        for col, justify in (("name", "left"), ("state", "left"), ("pid", "right"),
-                             ("restarts", "right")):
+        for col, justify in (("name", "left"), ("role", "left"), ("state", "left"),
+                             ("pid", "right"), ("restarts", "right")):
             comps.add_column(col, justify=justify)
         for c in d["components"]:
-            comps.add_row(c["name"], c["state"], str(c["pid"] or "-"), str(c["restarts"]))
+            comps.add_row(c["name"], ROLES.get(c["name"].split("-")[0], ""), c["state"],
+                          str(c["pid"] or "-"), str(c["restarts"]))
         con.print(comps)
+
+
+#: What each component of ``query status`` does (by name, without its index).
+ROLES = {"api": "answers these queries (gRPC), evaluates on request",
+         "evaluator": "scores the learner's weights on schedule",
+         "learner": "soft-Q updates, publishes weights", "shard": "replay shard",
+         "rollout": "acts in its envs"}
 
 
 def _print_evaluate(d: dict[str, Any]) -> None:

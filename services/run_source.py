@@ -21,6 +21,10 @@ log = logging.getLogger(__name__)
 COUNTER_NAMES = tuple(f.name for f in pb.Counters.DESCRIPTOR.fields)
 
 
+#: The component name of the process serving the gRPC API (``query status``'s first row).
+API_COMPONENT = "api"
+
+
 class NotReady(Exception):
     """The source has nothing to answer yet (no checkpoint, no weights); FAILED_PRECONDITION."""
 
@@ -169,7 +173,9 @@ class RunDirSource:
             note("weights_version", last.get("weights_version"))
         note("evaluations", len(history))
         counters = {k: max(v) for k, v in seen.items()}
-        components = [{"name": "evaluator", "state": "running", "pid": os.getpid(), "restarts": 0}]
+        # this process, which answers the queries (its Evaluate runs here); a training run's
+        # evaluator actor, which scores the learner on schedule, follows as "evaluator"
+        components = [{"name": API_COMPONENT, "state": "running", "pid": os.getpid(), "restarts": 0}]
         if self._components is not None:
             components += list(self._components())
         return {"counters": counters, "components": components, "run_dir": str(self.run.path),

@@ -15,6 +15,25 @@ def test_describe_is_the_t_interval():
     assert d["ci95"] == pytest.approx([3.5 - half, 3.5 + half]) and d["n"] == 4
 
 
+def test_nonnegative_quantities_get_a_bootstrap_interval_inside_their_range():
+    """A mostly-zero share (the drained share of a good policy): the t interval goes below 0, the
+    percentile bootstrap stays in [min, max] and is the same on every call (fixed seed)."""
+    x = np.zeros(128)
+    x[:3] = [0.04, 0.3, 0.5]
+    t = describe(x)
+    assert t["ci95"][0] < 0 and t["ci_method"] == "t"
+    b = describe(x, nonnegative=True)
+    assert b["ci_method"] == "bootstrap" and b["mean"] == t["mean"]
+    assert 0.0 <= b["ci95"][0] < b["mean"] < b["ci95"][1] <= x.max()
+    assert describe(x, nonnegative=True)["ci95"] == b["ci95"]
+    same = describe(np.full(8, 2.0), nonnegative=True)
+    assert same["ci95"] == pytest.approx([2.0, 2.0])
+    rows = compare([("learned", {name: x for name in COMPARE_METRICS})])
+    cells = rows[0]["metrics"]
+    assert cells["reward"]["ci_method"] == "t"
+    assert all(cells[name]["ci_method"] == "bootstrap" for name in COMPARE_METRICS if name != "reward")
+
+
 def test_welch_matches_scipy_and_differs_from_pooled():
     rng = np.random.default_rng(0)
     a, b = rng.normal(0, 1, 40), rng.normal(0.5, 3, 12)

@@ -98,22 +98,34 @@ def cmd_compare(args) -> int:
                            f"episodes (seed {args.seed}), comm dropout {dropout:g}",
                            rows, COMPARE_METRICS))
     first = rows[0]["policy"]
-    console().print(f"mean ± std, [95 % CI of the mean], p: Welch's t-test against {first} "
+    console().print(f"mean±std, [95 % CI of the mean: t for the reward, a percentile bootstrap for "
+                    f"the rest, which cannot go below 0], p: Welch's t-test against {first} "
                     "(--json also has each p-value against greedy)")
     return 0
 
 
+#: Column headings of the compare table (short, so that 8 metrics fit 120 columns).
+HEADINGS = {"cfe": "CFE", "drained_share": "drained", "station_visits": "visits"}
+
+
 def _table(title: str, rows, metrics):
+    """mean±std, [95 % CI] and p of each metric, without spaces, in 120 columns for 8 metrics;
+    a long policy label folds onto the next lines of its row."""
+    from rich import box
     from rich.table import Table
-    table = Table(title=title)
-    table.add_column("policy")
+    table = Table(title=title, box=box.SIMPLE_HEAD, padding=(0, 1), show_edge=False, pad_edge=False)
+    table.add_column("policy", min_width=8, max_width=14, overflow="fold")
     for name in metrics:
-        table.add_column(name, justify="right")
+        table.add_column(HEADINGS.get(name, name), justify="right", no_wrap=True)
     for row in rows:
         cells = []
         for name in metrics:
             m = row["metrics"][name]
-            text = f"{m['mean']:.3f} ± {m['std']:.3f}\n[{m['ci95'][0]:.3f}, {m['ci95'][1]:.3f}]"
+            mean, std, (lo, hi) = m["mean"], m["std"], m["ci95"]
+            if name == "reward":
+                text = f"{mean:.0f}±{std:.0f}\n[{lo:.0f},{hi:.0f}]"
+            else:
+                text = f"{mean:.3f}±{std:.3f}\n[{lo:.2f},{hi:.2f}]"
             if m["p_vs_first"] is not None:
                 text += f"\np {m['p_vs_first']:.2g}"
             cells.append(text)

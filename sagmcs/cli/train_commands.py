@@ -125,7 +125,8 @@ def cmd_evaluate(args) -> int:
             results = evaluate_network(cfg, learner["model"], float(learner.get("alpha", 0.1)),
                                        args.episodes, seed=args.seed, dropout=p)
         rows.append((cfg.env.comm_dropout if p is None else p, summarize(results)))
-    label = args.policy if payload is None else str(args.checkpoint)
+    from sagmcs.train.checkpoint import checkpoint_file
+    label = args.policy if payload is None else str(checkpoint_file(args.checkpoint))  # the file
     if args.json:
         print(json.dumps({"policy": label, "preset": cfg.preset, "episodes": args.episodes,
                           "seed": args.seed, "rows": [{"comm_dropout": p, "metrics": m}

@@ -44,9 +44,7 @@ def save_checkpoint(path: str | Path, cfg: Config, learner_state: dict[str, Any]
 def load_checkpoint(path: str | Path, expect: Config | None = None) -> tuple[Config, dict[str, Any]]:
     """(config stored in the checkpoint, payload). With ``expect``, refuse a checkpoint whose
     model or observation shapes differ from that config's."""
-    path = Path(path)
-    if path.is_dir():
-        path = latest_checkpoint(path) or path / "checkpoints" / "latest.pt"
+    path = checkpoint_file(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint: no such file {path}")
     try:
@@ -100,6 +98,14 @@ def checkpoint_episodes(path: str | Path) -> int | None:
         return int(payload["counters"]["episodes"])
     except Exception:  # noqa: BLE001 - any unreadable checkpoint: the full load reports it
         return None
+
+
+def checkpoint_file(path: str | Path) -> Path:
+    """The file a checkpoint argument names: itself, or a run directory's ``latest.pt``."""
+    path = Path(path)
+    if path.is_dir():
+        return latest_checkpoint(path) or path / "checkpoints" / "latest.pt"
+    return path
 
 
 def latest_checkpoint(directory: str | Path) -> Path | None:

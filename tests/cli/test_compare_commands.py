@@ -90,3 +90,28 @@ def test_shipped_small_policy_loads_weights_only_and_evaluates():
     # what the card claims, on 8 other held-out worlds: more reward and fewer drained UAV-steps
     assert shipped["reward"]["mean"] > greedy["reward"]["mean"]
     assert shipped["drained_share"]["mean"] < greedy["drained_share"]["mean"]
+
+
+def test_the_compare_table_fits_120_columns_with_every_name_whole():
+    """Eight metrics and long policy labels: every line within 120 columns, every heading and
+    policy label readable (a label folds, a heading is never cut)."""
+    import io
+
+    import numpy as np
+    from rich.console import Console
+
+    from sagmcs.cli.compare_commands import HEADINGS, _table
+    from sagmcs.compare import COMPARE_METRICS, compare
+    rng = np.random.default_rng(0)
+    runs = [(label, {name: rng.uniform(0, 4000 if name == "reward" else 1, 16)
+                     for name in COMPARE_METRICS})
+            for label in ("paper-cpu-s1/latest", "greedy", "random")]
+    out = io.StringIO()
+    Console(file=out, width=120).print(_table("title", compare(runs), COMPARE_METRICS))
+    lines = out.getvalue().splitlines()
+    assert max(len(line) for line in lines) <= 120
+    header = lines[1]
+    assert all(HEADINGS.get(name, name) in header for name in COMPARE_METRICS)
+    first_column = "".join(line.split(" ", 1)[0] for line in lines[3:]
+                           if line and not line.startswith(" "))
+    assert first_column.startswith("paper-cpu-s1/latestgreedyrandom")

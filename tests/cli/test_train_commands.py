@@ -56,6 +56,7 @@ def test_evaluate_rows_per_dropout(trained):
     out = json.loads(run("evaluate", "--checkpoint", str(run_dir), "--episodes", "2",
                          "--dropout", "0,0.5,1", "--json").stdout)
     assert [r["comm_dropout"] for r in out["rows"]] == [0.0, 0.5, 1.0]
+    assert out["policy"] == str(run_dir / "checkpoints" / "latest.pt")   # the file it evaluated
     assert set(out["rows"][0]["metrics"]) == {"reward", "cfe", "coverage", "fairness", "energy",
                                               *DIAGNOSTIC_NAMES}
     assert 0 <= out["rows"][0]["metrics"]["drained_share"]["mean"] <= 1

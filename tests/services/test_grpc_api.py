@@ -111,7 +111,7 @@ def test_status_latest_history_of_a_run_dir(trained_run):
                 status.counters.weights_version, status.counters.evaluations) == \
             (c.env_steps, c.episodes, c.updates, c.weights_version, c.evaluations)
         assert [(x.name, x.state, x.pid) for x in status.components] == \
-            [("evaluator", "running", os.getpid())]
+            [("api", "running", os.getpid())]
         assert status.config_hash == json.loads((path / "config.json").read_text())["config_hash"]
         assert status.run_dir == str(path) and status.time > 0
 

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 import socket
 import subprocess
 import urllib.request
@@ -129,9 +130,9 @@ def test_scrape_has_every_metric_with_its_type(exporter, trained_run):
 def test_diagnostic_gauges(exporter):
     assert set(DIAGNOSTIC_SERIES) == set(DIAGNOSTIC_NAMES)
     port = exporter.start_http()
-    fams = families(scrape(port))     # before any evaluation: every series is there, at 0
+    fams = families(scrape(port))     # before any evaluation: every series is there, NaN
     for key, (name, labels) in DIAGNOSTIC_SERIES.items():
-        assert samples(fams[name])[(name, tuple(labels.items()))] == 0.0, key
+        assert math.isnan(samples(fams[name])[(name, tuple(labels.items()))]), key
     assert "reward term" in fams["sagmcs_eval_reward_term"].documentation
     given = {"drained_share": 0.125, "station_visits": 1.5, "collisions": 0.25, "r_self": 0.0625,
              "r_swarm": 0.1875, "r_charge": -0.75, "r_energy": -0.046875, "shaping": 0.015625}
@@ -178,7 +179,7 @@ def test_own_registry_and_loopback(exporter):
     assert b"sagmcs_eval_cfe 0.5" in other.render()
     assert not [m for m in REGISTRY.collect() if m.name.startswith("sagmcs_")]
     port = exporter.start_http()
-    assert "sagmcs_eval_cfe 0.0" in scrape(port)
+    assert "sagmcs_eval_cfe NaN" in scrape(port)          # no evaluation yet: not a 0
     assert listening_addresses(port) == {"127.0.0.1"}    # loopback only, by default
     with pytest.raises(RuntimeError, match="already running"):
         exporter.start_http()
@@ -202,3 +203,23 @@ def test_promtool_check_metrics(exporter, require_tool):
                           text=True, timeout=30)
     assert proc.returncode == 0 and not proc.stdout.strip() and not proc.stderr.strip(), \
         proc.stdout + proc.stderr
+
+
+def test_every_family_and_every_shard_series_is_there_from_the_first_scrape():
+    """Before any stats, update or evaluation (a service that just started, under load): every
+    promised family with its label set, NaN where nothing is known yet, 0 for the counters."""
+    exporter = MetricsExporter(shards=3)
+    port = exporter.start_http()
+    try:
+        fams = families(scrape(port))
+    finally:
+        exporter.stop_http()
+    assert {name: fam.type for name, fam in fams.items()} == METRIC_FAMILIES
+    sizes = samples(fams["sagmcs_replay_size"])
+    assert sorted(sizes) == [("sagmcs_replay_size", (("shard", str(i)),)) for i in range(3)]
+    assert all(math.isnan(v) for v in sizes.values())
+    for name in ("sagmcs_eval_cfe", "sagmcs_learner_loss", "sagmcs_learner_alpha"):
+        assert math.isnan(samples(fams[name])[(name, ())]), name
+    assert samples(fams["sagmcs_learner_updates_total"])[("sagmcs_learner_updates_total", ())] == 0
+    exporter.set_replay_sizes({"1": 40})
+    assert b'sagmcs_replay_size{shard="1"} 40.0' in exporter.render()

@@ -1,6 +1,7 @@
 """A real Prometheus server scrapes the exporter and answers a query through its HTTP API."""
 
 import json
+import math
 import socket
 import subprocess
 import time
@@ -85,8 +86,9 @@ def test_prometheus_scrapes_the_exporter(tmp_path, prometheus):
         drained = query("sagmcs_eval_drained_share")
         assert drained and float(drained[0]["value"][1]) == 0.125
         terms = {r["metric"]["term"]: float(r["value"][1]) for r in query("sagmcs_eval_reward_term")}
-        assert terms == {"r_self": 0.0, "r_swarm": 0.0, "r_charge": -0.75, "r_energy": 0.0,
-                         "shaping": 0.0}
+        assert terms.keys() == {"r_self", "r_swarm", "r_charge", "r_energy", "shaping"}
+        assert terms.pop("r_charge") == -0.75       # the others: not in the record, still NaN
+        assert all(math.isnan(v) for v in terms.values())
         targets = json.loads(urllib.request.urlopen(
             f"http://127.0.0.1:{web_port}/api/v1/targets", timeout=5).read())
         assert targets["data"]["activeTargets"][0]["health"] == "up"

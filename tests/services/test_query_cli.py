@@ -54,7 +54,7 @@ def test_status_and_latest_json(server, trained_run):
                                   "updates": result.counters.updates,
                                   "weights_version": result.counters.weights_version,
                                   "evaluations": result.counters.evaluations}
-    assert status["components"][0]["name"] == "evaluator" and status["components"][0]["pid"] > 0
+    assert status["components"][0]["name"] == "api" and status["components"][0]["pid"] > 0
 
     proc = query("latest", "--target", target, "--json")
     assert proc.returncode == 0, proc.stderr
@@ -98,7 +98,7 @@ def test_evaluate_json(server, trained_run):
 
 
 def test_tables(server):
-    for argv, words in ((["status"], ["training status", "env steps", "evaluator"]),
+    for argv, words in ((["status"], ["training status", "env steps", "api", "answers these queries"]),
                         (["latest"], ["latest evaluation", "cfe", "behaviour diagnostics",
                                       "drained", "station visits", "collisions"]),
                         (["history"], ["evaluations (", "coverage", "behaviour diagnostics",
