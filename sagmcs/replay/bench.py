@@ -90,6 +90,8 @@ def bench_replay(env_cfg: str | Config | EnvConfig, hidden_size: int, batch_size
         times.append(time.perf_counter() - t0)
     times = np.asarray(times) * 1e3
 
+    ckpt_bytes, ckpt_s = _checkpoint_cost(replay)
+    per_10k = 1e4 / len(replay)
     bps = replay.bytes_per_step()
     full = full_obs_bytes_per_step(cfg.env)
     return {
@@ -104,4 +106,22 @@ def bench_replay(env_cfg: str | Config | EnvConfig, hidden_size: int, batch_size
         "collect_overhead_us_per_env_step": 1e6 * collect_s / (num_envs * T),
         "sample_ms": float(np.median(times)), "sample_ms_min": float(times.min()),
         "sample_ms_max": float(times.max()),
+        "checkpoint_mib_per_10k_steps": ckpt_bytes * per_10k / 2**20,
+        "checkpoint_save_s_per_10k_steps": ckpt_s * per_10k,
     }
+
+
+def _checkpoint_cost(replay: CompactReplay) -> tuple[int, float]:
+    """Bytes and seconds of writing the replay's state into a checkpoint file, as the trainers
+    do (``state_dict`` and ``torch.save`` through an atomic write, fsync included)."""
+    import tempfile
+    from pathlib import Path
+
+    import torch
+
+    from sagmcs.files import atomic_write
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "replay.pt"
+        t0 = time.perf_counter()
+        atomic_write(path, lambda f: torch.save({"replay": replay.state_dict()}, f))
+        return path.stat().st_size, time.perf_counter() - t0

@@ -288,9 +288,12 @@ def test_bench_replay_tiny_smoke():
     out = bench_replay("tiny", hidden_size=8, batch_size=16, capacity_steps=200, num_envs=2,
                        sample_repeats=2)
     for key in ("bytes_per_step", "full_obs_bytes_per_step", "ratio", "inserts_episodes_per_s",
-                "inserts_steps_per_s", "sample_ms"):
+                "inserts_steps_per_s", "sample_ms", "checkpoint_save_s_per_10k_steps"):
         assert np.isfinite(out[key]) and out[key] > 0, key
     assert out["stored_steps"] == 200
+    # the checkpointed replay is about its stored bytes (the live rows and slots, 10k steps)
+    stored_mib_per_10k = out["bytes_per_step"] * 1e4 / 2**20
+    assert stored_mib_per_10k * 0.9 < out["checkpoint_mib_per_10k_steps"] < stored_mib_per_10k * 1.2
 
 
 # --------------------------------------------------------------------------- bad input
