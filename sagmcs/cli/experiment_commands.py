@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 from sagmcs.cli.common import UsageError, console, positive_int
 
@@ -64,6 +65,12 @@ def cmd_experiment_report(args) -> int:
                               on_step=lambda n: progress.advance(task, n),
                               on_label=lambda label: progress.update(task, label=label))
     paths = write_report(grid, report)
+    if args.marl_eval:
+        from sagmcs.experiment.report import marl_eval_export
+        from sagmcs.files import atomic_write
+        layout = marl_eval_export(grid, args.episodes, args.seed, args.checkpoint)
+        atomic_write(args.marl_eval, lambda f: f.write(json.dumps(layout).encode()))
+        paths.append(Path(args.marl_eval))
     if args.json:
         print(json.dumps({"files": [str(p) for p in paths], **report}))
         return 0
@@ -106,6 +113,8 @@ def add_parsers(sub) -> dict:
     p.add_argument("--seed", type=int, default=2026, help="held-out seed (not the eval seed)")
     p.add_argument("--checkpoint", choices=["best", "latest"], default="best",
                    help="best.pt (picked by validation CFE) or latest.pt of each trial")
+    p.add_argument("--marl-eval", metavar="FILE",
+                   help="also write the per-episode results in marl-eval's JSON layout")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_experiment_report)
     return {"experiment run": run}

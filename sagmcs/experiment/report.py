@@ -18,6 +18,7 @@ from sagmcs.compare import COMPARE_METRICS, compare
 from sagmcs.config import load_config
 from sagmcs.env.metrics import DIAGNOSTIC_NAMES, METRIC_NAMES
 from sagmcs.experiment.grid import Grid, Trial
+from sagmcs.experiment.seeds import SEED_METRICS, marl_eval_layout, read_evaluations, seed_statistics
 from sagmcs.experiment.studies import PAPER
 from sagmcs.files import atomic_write
 
@@ -58,14 +59,18 @@ def reference(grid: Grid, name: str, episodes: int, seed: int, dropout: float | 
 def pooled_table(by_variant: dict[str, list[tuple[int, dict[str, np.ndarray]]]],
                  references: list[tuple[str, dict[str, np.ndarray]]]) -> dict[str, Any]:
     """{"rows": compare() over the variants (the episodes of all their seeds pooled) and the
-    references, "per_seed": each variant's per-seed means}."""
+    references, "per_seed": each variant's per-seed means, "across_seeds": per variant and
+    metric the IQM over seeds with its bootstrap interval (:func:`seed_statistics`)}."""
     runs = [(label, {k: np.concatenate([r[k] for _, r in results])
                      for k in METRIC_NAMES + DIAGNOSTIC_NAMES})
             for label, results in by_variant.items()] + list(references)
     per_seed = {label: [{"seed": seed, **{k: float(np.mean(r[k])) for k in TABLE_METRICS}}
                         for seed, r in results]
                 for label, results in by_variant.items()}
-    return {"rows": compare(runs, COMPARE_METRICS) if runs else [], "per_seed": per_seed}
+    across = {label: {k: seed_statistics(s[k] for s in seeds) for k in SEED_METRICS}
+              for label, seeds in per_seed.items()}
+    return {"rows": compare(runs, COMPARE_METRICS) if runs else [], "per_seed": per_seed,
+            "across_seeds": across}
 
 
 def build_report(grid: Grid, episodes: int = 128, seed: int = 2026, checkpoint: str = "best",
@@ -96,6 +101,17 @@ def build_report(grid: Grid, episodes: int = 128, seed: int = 2026, checkpoint: 
             "tables": tables, "paper": PAPER.get(grid.study.name)}
 
 
+def marl_eval_export(grid: Grid, episodes: int, seed: int, checkpoint: str) -> dict[str, Any]:
+    """The finished trials' held-out episodes (from the report's cache) and validation curves in
+    marl-eval's JSON layout: environment "sagmcs", task the preset, one algorithm a variant."""
+    finished = [t for t in grid.trials() if t.status().state == "done"]
+    runs: dict[str, list] = {}
+    for t in finished:
+        runs.setdefault(t.variant.label, []).append(
+            (t.seed, heldout(t, checkpoint, episodes, seed, None), read_evaluations(t.path)))
+    return marl_eval_layout("sagmcs", str(grid.preset), runs)
+
+
 def _cell(m: dict[str, Any], p_key: str = "p_vs_first") -> str:
     text = f"{m['mean']:.3f} ± {m['std']:.3f} [{m['ci95'][0]:.3f}, {m['ci95'][1]:.3f}]"
     p = m.get(p_key)
@@ -122,6 +138,15 @@ def to_markdown(report: dict[str, Any]) -> str:
         for label, seeds in table["per_seed"].items():
             lines.append(f"- {label}: " + "; ".join(
                 f"seed {s['seed']}: CFE {s['cfe']:.3f}, reward {s['reward']:.0f}" for s in seeds))
+        if table.get("across_seeds"):
+            lines += ["", "Across training seeds (interquartile mean of the per-seed means, "
+                      "[95 % stratified-bootstrap interval over seeds]):", "",
+                      "| variant | seeds | CFE IQM | reward IQM |", "|---|---|---|---|"]
+            for label, cells in table["across_seeds"].items():
+                cfe, reward = cells["cfe"], cells["reward"]
+                lines.append(f"| {label} | {cfe['n']} | {cfe['iqm']:.3f} [{cfe['ci95'][0]:.3f}, "
+                             f"{cfe['ci95'][1]:.3f}] | {reward['iqm']:.0f} "
+                             f"[{reward['ci95'][0]:.0f}, {reward['ci95'][1]:.0f}] |")
         lines.append("")
     if report.get("paper"):
         names = sorted({k for row in report["paper"].values() for k in row},
@@ -204,4 +229,5 @@ def write_report(grid: Grid, report: dict[str, Any]) -> list[Path]:
     return [out / f"{stem}.json", out / f"{stem}.md", *write_figures(report, out, stem)]
 
 
-__all__ = ["build_report", "write_report", "to_markdown", "heldout", "reference"]
+__all__ = ["build_report", "write_report", "to_markdown", "heldout", "reference",
+           "marl_eval_export"]

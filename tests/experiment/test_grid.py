@@ -95,8 +95,11 @@ def test_pooled_statistics_match_scipy():
     pooled_a = np.concatenate([a0["cfe"], a1["cfe"]])
     assert rows["A"]["n"] == 32 and rows["A"]["mean"] == pytest.approx(pooled_a.mean())
     assert rows["A"]["std"] == pytest.approx(pooled_a.std(ddof=1))
-    half = stats.t.ppf(0.975, 31) * pooled_a.std(ddof=1) / np.sqrt(32)
-    assert rows["A"]["ci95"] == pytest.approx([pooled_a.mean() - half, pooled_a.mean() + half])
+    reward = np.concatenate([a0["reward"], a1["reward"]])     # the reward's is the t interval
+    half = stats.t.ppf(0.975, 31) * reward.std(ddof=1) / np.sqrt(32)
+    got = {r["policy"]: r["metrics"]["reward"] for r in table["rows"]}["A"]["ci95"]
+    assert got == pytest.approx([reward.mean() - half, reward.mean() + half])
+    assert rows["A"]["ci_method"] == "bootstrap" and rows["A"]["ci95"][0] < pooled_a.mean()
     p = stats.ttest_ind(b0["cfe"], pooled_a, equal_var=False).pvalue
     assert rows["B"]["p_vs_first"] == pytest.approx(p)
     p = stats.ttest_ind(pooled_a, greedy["cfe"], equal_var=False).pvalue
@@ -107,3 +110,32 @@ def test_pooled_statistics_match_scipy():
               "seed": 1, "tables": [{"eval_dropout": None, **table}], "paper": None,
               "trials": {}}
     assert "| A | " in to_markdown(report) and "p " in to_markdown(report)
+    across = table["across_seeds"]["A"]["cfe"]
+    assert across["seeds"] == pytest.approx([a0["cfe"].mean(), a1["cfe"].mean()])
+    assert across["iqm"] == pytest.approx(np.mean(across["seeds"]))   # 2 seeds: nothing trimmed
+    assert "Across training seeds" in to_markdown(report) and "| A | 2 |" in to_markdown(report)
+
+
+def test_seed_statistics_are_the_iqm_and_a_bootstrap_interval_over_seeds():
+    from sagmcs.experiment.seeds import seed_statistics
+    x = [0.70, 0.80, 0.82, 0.85, 0.99, 0.20, 0.81, 0.83]
+    s = seed_statistics(x)
+    assert s["iqm"] == pytest.approx(stats.trim_mean(x, 0.25))
+    assert s["iqm"] == pytest.approx(np.mean(sorted(x)[2:6]))          # the middle half
+    assert min(x) <= s["ci95"][0] < s["iqm"] < s["ci95"][1] <= max(x)
+    assert seed_statistics(x)["ci95"] == s["ci95"]                      # fixed bootstrap seed
+    one = seed_statistics([0.5])
+    assert one["iqm"] == 0.5 and all(np.isnan(one["ci95"]))
+    assert seed_statistics([0.5, 0.5])["ci95"] == [0.5, 0.5]
+
+
+def test_marl_eval_layout_nests_env_task_algorithm_run_and_steps():
+    from sagmcs.experiment.seeds import marl_eval_layout
+    heldout = {"cfe": np.array([0.5, 0.7]), "reward": np.array([10.0, 12.0])}
+    evals = [{"step": 100, "cfe": {"mean": 0.4}, "reward": {"mean": 8.0}},
+             {"step": 200, "cfe": {"mean": 0.6}, "reward": {"mean": 9.0}}]
+    layout = marl_eval_layout("sagmcs", "paper-cpu", {"ms-SDRGN": [(3, heldout, evals)]})
+    run = layout["sagmcs"]["paper-cpu"]["ms-SDRGN"]["run_3"]
+    assert run["step_1"] == {"step_count": 200, "cfe": [0.6], "reward": [9.0]}
+    assert run["absolute_metrics"] == {"cfe": [0.5, 0.7], "reward": [10.0, 12.0]}
+    json.dumps(layout)                                                  # plain JSON

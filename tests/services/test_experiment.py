@@ -86,10 +86,17 @@ def test_grid_runs_is_interrupted_resumes_and_reports(tmp_path):
     assert other.returncode == 2 and len(other.stderr.strip().splitlines()) == 1, other.stderr
 
     report = subprocess.run(sagmcs("experiment", "report", str(out), "--episodes", "4",
-                                   "--seed", "7", "--json"),
+                                   "--seed", "7", "--json", "--marl-eval",
+                                   str(tmp_path / "marl-eval.json")),
                             capture_output=True, text=True, timeout=600)
     assert report.returncode == 0, report.stderr[-2000:]
     data = json.loads((out / "report.json").read_text())
+    layout = json.loads((tmp_path / "marl-eval.json").read_text())["sagmcs"][data["preset"]]
+    assert sorted(layout) == ["trained at p = 0", "trained at p = 0.5"]
+    for algorithm in layout.values():
+        for run in algorithm.values():
+            assert len(run["absolute_metrics"]["cfe"]) == 4 and "step_0" in run
+    assert set(data["tables"][0]["across_seeds"]) == set(layout)
     assert [t["eval_dropout"] for t in data["tables"]] == [round(0.1 * i, 1) for i in range(11)]
     assert [r["policy"] for r in data["tables"][0]["rows"]] == [
         "trained at p = 0.5", "trained at p = 0", "greedy"]
