@@ -181,3 +181,17 @@ def test_stored_configs_take_schema_defaults_for_fields_added_since():
     assert config_from_dict(old, stored=True).model.station_features is False
     assert config_from_dict(old).model.station_features is True
     assert config_from_dict(preset("small").to_dict(), stored=True) == preset("small")
+
+
+def test_paper_cpu_is_the_papers_world_with_cpu_learning_settings():
+    """paper-cpu's env is paper's exactly, its reward too but for the learner-only shaping
+    (which the reported reward and metrics leave out); only learning settings differ."""
+    import dataclasses
+    paper, cpu = preset("paper"), preset("paper-cpu")
+    assert cpu.env == paper.env
+    shaping = {"battery_potential", "station_potential", "need_threshold", "shaping_discount"}
+    differ = {f.name for f in dataclasses.fields(paper.reward)
+              if getattr(paper.reward, f.name) != getattr(cpu.reward, f.name)}
+    assert differ and differ <= shaping
+    assert cpu.model.shared_satellite and cpu.model.station_features
+    assert cpu.learning.precision == "auto" and cpu.learning.lr_final_fraction < 1
