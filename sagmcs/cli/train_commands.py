@@ -260,7 +260,7 @@ def cmd_bench_replay(args) -> int:
     cfg = config_from_args(args)
     hidden = getattr(build_model(cfg.model, cfg.env), "hidden_size", 0)
     report = {"preset": cfg.preset, **machine_info(),
-              **bench_replay(cfg.env, hidden, cfg.learning.batch_size)}
+              **bench_replay(cfg, hidden, cfg.learning.batch_size)}
     _print_report(f"replay benchmark, preset {cfg.preset}", report, args.json)
     return 0
 

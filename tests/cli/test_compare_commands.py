@@ -92,6 +92,21 @@ def test_shipped_small_policy_loads_weights_only_and_evaluates():
     assert shipped["drained_share"]["mean"] < greedy["drained_share"]["mean"]
 
 
+def test_shipped_paper_cpu_policy_loads_weights_only_and_beats_greedy_on_other_worlds():
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[2] / "pretrained" / "paper-cpu-ms-sdrgn.pt"
+    payload = torch.load(path, weights_only=True)
+    assert payload["format"] == "sagmcs-policy-v1" and payload["config"]["preset"] == "paper-cpu"
+    assert path.stat().st_size < 8 * 1024 * 1024 and "beats the greedy" in payload["card"]["status"]
+    out = json.loads(run("compare", "--checkpoint", str(path), "--policy", "greedy", "--episodes",
+                         "8", "--seed", "7", "--json").stdout)
+    assert out["preset"] == "paper-cpu"
+    shipped, greedy = (p["metrics"] for p in out["policies"])
+    # what the card claims, on 8 other held-out scale-1 worlds: more CFE and more reward
+    assert shipped["cfe"]["mean"] > greedy["cfe"]["mean"]
+    assert shipped["reward"]["mean"] > greedy["reward"]["mean"]
+
+
 def test_the_compare_table_fits_120_columns_with_every_name_whole():
     """Eight metrics and long policy labels: every line within 120 columns, every heading and
     policy label readable (a label folds, a heading is never cut)."""
