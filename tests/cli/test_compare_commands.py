@@ -77,34 +77,26 @@ def test_export_refuses_a_bad_card(run_dir, tmp_path):
     assert "JSON object" in proc.stderr and not (tmp_path / "p.pt").exists()
 
 
-def test_shipped_small_policy_loads_weights_only_and_evaluates():
+#: Each shipped policy and what its card claims over greedy, checked on 8 other held-out worlds
+#: (small: more reward, fewer drained UAV-steps; paper-cpu: more CFE and more reward).
+SHIPPED = [("small", "small-ms-sdrgn.pt", {"reward": 1, "drained_share": -1}),
+           ("paper-cpu", "paper-cpu-ms-sdrgn.pt", {"cfe": 1, "reward": 1})]
+
+
+@pytest.mark.parametrize("preset, name, claims", SHIPPED)
+def test_shipped_policies_load_weights_only_and_beat_greedy_as_their_cards_say(preset, name,
+                                                                               claims):
     from pathlib import Path
-    path = Path(__file__).resolve().parents[2] / "pretrained" / "small-ms-sdrgn.pt"
+    path = Path(__file__).resolve().parents[2] / "pretrained" / name
     payload = torch.load(path, weights_only=True)
-    assert payload["format"] == "sagmcs-policy-v1" and payload["config"]["preset"] == "small"
+    assert payload["format"] == "sagmcs-policy-v1" and payload["config"]["preset"] == preset
     assert path.stat().st_size < 8 * 1024 * 1024 and "beats the greedy" in payload["card"]["status"]
     out = json.loads(run("compare", "--checkpoint", str(path), "--policy", "greedy", "--episodes",
                          "8", "--seed", "7", "--json").stdout)
-    assert out["preset"] == "small"
+    assert out["preset"] == preset
     shipped, greedy = (p["metrics"] for p in out["policies"])
-    # what the card claims, on 8 other held-out worlds: more reward and fewer drained UAV-steps
-    assert shipped["reward"]["mean"] > greedy["reward"]["mean"]
-    assert shipped["drained_share"]["mean"] < greedy["drained_share"]["mean"]
-
-
-def test_shipped_paper_cpu_policy_loads_weights_only_and_beats_greedy_on_other_worlds():
-    from pathlib import Path
-    path = Path(__file__).resolve().parents[2] / "pretrained" / "paper-cpu-ms-sdrgn.pt"
-    payload = torch.load(path, weights_only=True)
-    assert payload["format"] == "sagmcs-policy-v1" and payload["config"]["preset"] == "paper-cpu"
-    assert path.stat().st_size < 8 * 1024 * 1024 and "beats the greedy" in payload["card"]["status"]
-    out = json.loads(run("compare", "--checkpoint", str(path), "--policy", "greedy", "--episodes",
-                         "8", "--seed", "7", "--json").stdout)
-    assert out["preset"] == "paper-cpu"
-    shipped, greedy = (p["metrics"] for p in out["policies"])
-    # what the card claims, on 8 other held-out scale-1 worlds: more CFE and more reward
-    assert shipped["cfe"]["mean"] > greedy["cfe"]["mean"]
-    assert shipped["reward"]["mean"] > greedy["reward"]["mean"]
+    for metric, sign in claims.items():
+        assert sign * (shipped[metric]["mean"] - greedy[metric]["mean"]) > 0, metric
 
 
 def test_the_compare_table_fits_120_columns_with_every_name_whole():
