@@ -95,7 +95,7 @@ def test_joins_a_cluster_started_by_ray_start(tmp_path):
 @pytest.mark.parametrize("fault, component, kept", [
     ("rollout:3", "rollout-", "final checkpoint written"),
     ("learner:4", "learner", "the last periodic checkpoint is kept"),
-    ("shard:2", "shard-", "final checkpoint written"),
+    ("shard:5", "shard-", "final checkpoint written"),   # its 5th stats poll, ~5 s in
     ("evaluator:1", "evaluator", "final checkpoint written"),
 ])
 def test_a_bug_in_an_actor_task_stops_training_cleanly(tmp_path, fault, component, kept):
