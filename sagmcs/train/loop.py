@@ -49,10 +49,9 @@ def stop_deferred():
         yield
         return
     held: list[int] = []
-    previous = {}
-    try:             # a signal while the handlers are swapped: those swapped are put back
-        for s in STOP_SIGNALS:
-            previous[s] = signal.signal(s, lambda signum, frame: held.append(signum))
+    previous = {s: signal.signal(s, lambda signum, frame: held.append(signum))
+                for s in STOP_SIGNALS}
+    try:
         yield
     finally:
         for s, old in previous.items():
