@@ -49,9 +49,10 @@ def stop_deferred():
         yield
         return
     held: list[int] = []
-    previous = {s: signal.signal(s, lambda signum, frame: held.append(signum))
-                for s in STOP_SIGNALS}
-    try:
+    previous = {}
+    try:             # a signal while the handlers are swapped: those swapped are put back
+        for s in STOP_SIGNALS:
+            previous[s] = signal.signal(s, lambda signum, frame: held.append(signum))
         yield
     finally:
         for s, old in previous.items():

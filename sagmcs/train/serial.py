@@ -59,21 +59,18 @@ def train_serial(cfg: Config, run_dir: str | Path, resume: bool = False,
     counters = parts.counters
     loop = TrainingLoop(cfg, run, counters, on_progress, tensorboard=tensorboard,
                         alpha=parts.learner.temperature)
-    interrupted = False
+    interrupted, boundary = False, None
     try:
         while not loop.acting_done():
             # ---------------------------------------------------------- 2. acting
             # a stop while acting drops the batch: the checkpoint is of the boundary before it
             boundary = parts.acting_rng_state()
             parts.actor.set_progress(loop.progress())
-            try:
-                episodes, final = play_episodes(parts.env, parts.policy,
-                                                episode_seed(cfg.learning.seed, counters.episodes // E),
-                                                parts.hidden_size, counters.weights_version)
-            except KeyboardInterrupt:
-                parts.restore_acting_rng_state(boundary)
-                raise
+            episodes, final = play_episodes(parts.env, parts.policy,
+                                            episode_seed(cfg.learning.seed, counters.episodes // E),
+                                            parts.hidden_size, counters.weights_version)
             with stop_deferred():          # a stop from here on is taken at the next boundary
+                boundary = None
                 # ------------------------------------------------------ 3. storing
                 loop.acted(E, E * T, parts.store(episodes, final), parts.actor.epsilon)
                 # ------------------------------------------------------ 4. learning
@@ -94,6 +91,8 @@ def train_serial(cfg: Config, run_dir: str | Path, resume: bool = False,
                 loop.record_training()
     except KeyboardInterrupt:
         interrupted = True
+        if boundary is not None:       # stopped while acting: the batch is dropped
+            parts.restore_acting_rng_state(boundary)
     # ---------------------------------------------------------- 6. final checkpoint and table
     parts.save()
     if not interrupted and loop.needs_final_evaluation():

@@ -402,3 +402,32 @@ def test_a_run_stopped_by_sigterm_at_a_random_moment_resumes_to_bit_identical_we
     assert_same_state(b["learner"], a["learner"], f"learner (stopped at episode {stopped_at})")
     assert_same_state(b["rng"], a["rng"], "rng")
     assert_same_state(b["replay"], a["replay"], "replay")
+
+
+def test_a_stop_signal_is_held_to_the_end_of_the_block_and_then_delivered():
+    """stop_deferred: a SIGTERM inside the block reaches the handler installed before only when
+    the block is done (the handlers are put back first); outside it, at once."""
+    import signal
+
+    from sagmcs.train.loop import stop_deferred
+    got = []
+
+    def handler(signum, frame):
+        got.append(signum)
+        raise KeyboardInterrupt
+
+    before = signal.signal(signal.SIGTERM, handler)
+    try:
+        done = []
+        with pytest.raises(KeyboardInterrupt):
+            with stop_deferred():
+                signal.raise_signal(signal.SIGTERM)
+                done.append("the rest of the block ran")
+                assert not got
+        assert done and got == [signal.SIGTERM]
+        assert signal.getsignal(signal.SIGTERM) is handler
+        with stop_deferred():
+            pass                               # no signal: nothing delivered
+        assert got == [signal.SIGTERM]
+    finally:
+        signal.signal(signal.SIGTERM, before)
