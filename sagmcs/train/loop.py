@@ -41,7 +41,7 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 @contextlib.contextmanager
 def stop_deferred():
-    """Holds back a stop signal until the block is done, then raises it again for the handler
+    """Holds back a stop signal until the block is done, then hands it to the handler
     installed before (``sagmcs.cli.common.stop_on_signals``: a KeyboardInterrupt), so that the
     phases inside (storing, learning, evaluation, checkpoint) end at a clean boundary. Off the
     main thread, where no handler runs, it does nothing."""
@@ -58,7 +58,17 @@ def stop_deferred():
         for s, old in previous.items():
             signal.signal(s, old)
         if held:
-            signal.raise_signal(held[0])
+            _deliver(held[0], previous[held[0]])
+
+
+def _deliver(signum: int, handler) -> None:
+    """The held signal to the handler it was held from: called here when it is Python's (not sent
+    again: a Ray worker's main thread blocks SIGINT, so a re-sent one would stay pending), sent again
+    for the default action, dropped where it was ignored."""
+    if callable(handler):
+        handler(signum, None)
+    elif handler == signal.SIG_DFL:
+        signal.raise_signal(signum)
 
 
 @dataclass

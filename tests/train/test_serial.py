@@ -431,3 +431,27 @@ def test_a_stop_signal_is_held_to_the_end_of_the_block_and_then_delivered():
         assert got == [signal.SIGTERM]
     finally:
         signal.signal(signal.SIGTERM, before)
+
+
+def test_a_held_stop_reaches_the_handler_where_the_thread_blocks_the_signal():
+    """A Ray worker's main thread blocks SIGINT (Ray cancels a task with ``interrupt_main``):
+    the Ctrl-C held by stop_deferred must still reach the KeyboardInterrupt handler, not stay
+    pending behind the mask."""
+    import signal
+
+    from sagmcs.train.loop import stop_deferred
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        done = []
+        with pytest.raises(KeyboardInterrupt):
+            with stop_deferred():
+                signal.raise_signal(signal.SIGINT)          # stays pending: the thread blocks it
+                import _thread
+                _thread.interrupt_main()                    # how Ray's cancel arrives
+                done.append("the rest of the block ran")
+        assert done
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)        # the pending one goes nowhere
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        signal.signal(signal.SIGINT, before)
