@@ -123,9 +123,10 @@ class Grid:
             raise ConfigError(f"--seeds: expected an integer >= 1, got {seeds}")
         self.path, self.study, self.preset = Path(path), study, preset
         self.seeds, self.sets = int(seeds), tuple(sets)
+        # seed-major: a grid stopped half way has its first seeds of every variant
         self._trials = [Trial(v, k, self.path / v.name / f"seed{k}",
                               load_config(preset, [*self.sets, *v.overrides, f"learning.seed={k}"]))
-                        for v in study.variants for k in range(self.seeds)]
+                        for k in range(self.seeds) for v in study.variants]
 
     def manifest(self) -> dict[str, Any]:
         return {"study": self.study.name, "preset": self.preset, "seeds": self.seeds,

@@ -35,9 +35,10 @@ def test_studies_cover_the_papers_tables_and_figures():
 def test_trials_are_variant_times_seed_with_their_own_config(tmp_path):
     grid = Grid.create(tmp_path / "g", "table1", "tiny", 2, QUICK)
     trials = grid.trials()
-    assert [t.name for t in trials][:3] == ["ms-sdrgn/seed0", "ms-sdrgn/seed1", "dgn/seed0"]
+    assert [t.name for t in trials][:5] == [      # seed-major: a half-run grid has every variant
+        "ms-sdrgn/seed0", "dgn/seed0", "maac/seed0", "dqn/seed0", "ms-sdrgn/seed1"]
     assert {t.config.learning.seed for t in trials} == {0, 1}
-    assert trials[2].config.model.kind == "dgn" and trials[0].config.model.kind == "ms_sdrgn"
+    assert trials[1].config.model.kind == "dgn" and trials[0].config.model.kind == "ms_sdrgn"
     assert all(t.config.learning.episodes == 4 for t in trials)
     assert json.loads((tmp_path / "g" / "experiment.json").read_text())["study"] == "table1"
     assert Grid.open(tmp_path / "g").manifest() == grid.manifest()
