@@ -1,11 +1,11 @@
 """The ``sagmcs`` console script: one parser tree, the simulator's commands (``sagmcs.cli``) with
 the service commands added. Ray and gRPC are imported only by the commands that run them.
 
-    sagmcs train --preset tiny                        # distributed, on Ray (services.launcher)
+    sagmcs train --preset tiny                        # distributed, on Ray (services.commands.train)
     sagmcs train --serial --preset tiny               # one process (sagmcs.train.serial)
-    sagmcs serve --run-dir runs/tiny                  # gRPC API + metrics (services.serve_run)
-    sagmcs query status --target 127.0.0.1:50051      # gRPC client (services.query)
-    sagmcs experiment run table1 --preset small       # a study's grid on Ray (services.experiment)
+    sagmcs serve --run-dir runs/tiny                  # gRPC API + metrics (services.commands.serve)
+    sagmcs query status --target 127.0.0.1:50051      # gRPC client (services.commands.query)
+    sagmcs experiment run table1 --preset small       # a study's grid on Ray (services.run.experiment)
     sagmcs env rollout --preset paper                 # the simulator alone
 """
 
@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from services.flags import DISTRIBUTED_ONLY, add_distributed_train_args, add_serve_args
+from services.commands.flags import DISTRIBUTED_ONLY, add_distributed_train_args, add_serve_args
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -23,7 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_service_commands(sub, parsers: dict[str, argparse.ArgumentParser]) -> None:
-    from services.query_args import DESCRIPTION, add_query_commands
+    from services.commands.query_args import DESCRIPTION, add_query_commands
     train = parsers["train"]
     add_distributed_train_args(train)
     train.set_defaults(func=_train)
@@ -38,12 +38,12 @@ def _add_service_commands(sub, parsers: dict[str, argparse.ArgumentParser]) -> N
     p.set_defaults(func=_query)
 
     p = parsers["bench"].add_parser("system", help="env steps/s: serial against Ray actors")
-    from services.bench_system import add_arguments
+    from services.bench.system import add_arguments
     add_arguments(p)
     p.set_defaults(func=_bench_system)
 
     p = parsers["bench"].add_parser("soak", help="component memory over a long distributed run")
-    from services.bench_soak import add_arguments as add_soak_arguments
+    from services.bench.soak import add_arguments as add_soak_arguments
     add_soak_arguments(p)
     p.set_defaults(func=_bench_soak)
 
@@ -61,17 +61,17 @@ def _train(args) -> int:
                              "(drop --serial)")
         from sagmcs.cli.train_commands import cmd_train
         return cmd_train(args)
-    from services.launcher import run_from_args
+    from services.commands.train import run_from_args
     return run_from_args(args)
 
 
 def _serve(args) -> int:
-    from services.serve_run import run
+    from services.commands.serve import run
     return run(args)
 
 
 def _query(args) -> int:
-    from services.query import QueryError, run
+    from services.commands.query import QueryError, run
     try:
         return run(args)
     except QueryError as exc:
@@ -80,23 +80,23 @@ def _query(args) -> int:
 
 
 def _bench_system(args) -> int:
-    from services.bench_system import run
+    from services.bench.system import run
     return run(args)
 
 
 def _bench_soak(args) -> int:
-    from services.bench_soak import run
+    from services.bench.soak import run
     return run(args)
 
 
 def _experiment_run(args) -> int:
-    from services.experiment_commands import cmd_experiment_run
+    from services.commands.experiment import cmd_experiment_run
     return cmd_experiment_run(args)
 
 
 def main(argv: list[str] | None = None) -> int:
     from sagmcs.cli import main as simulator_main
-    from services.query_args import QueryError
+    from services.commands.query_args import QueryError
     try:
         return simulator_main(argv, parser=build_parser())
     except QueryError as exc:              # a bad `sagmcs query …` flag: one line, exit 2

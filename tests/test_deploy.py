@@ -1,6 +1,6 @@
 """deploy/: every file parses, and the fields that matter agree with the code — the image, the
 commands the manifests run, the ports (``services.metrics_port`` / ``grpc_port``) and the
-metric names the Grafana dashboard queries (``services.metrics.METRIC_FAMILIES``)."""
+metric names the Grafana dashboard queries (``services.api.metrics.METRIC_FAMILIES``)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ import pytest
 import yaml
 
 from sagmcs.config import PRESETS, load_config, preset
-from services.metrics import METRIC_FAMILIES, MetricsExporter
+from services.api.metrics import METRIC_FAMILIES, MetricsExporter
 
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"

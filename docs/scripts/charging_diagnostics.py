@@ -24,7 +24,7 @@ from sagmcs.models import build_model, obs_to_torch
 from sagmcs.policies import make_policy
 from sagmcs.rollout import evaluate_policy
 from sagmcs.train.checkpoint import load_checkpoint
-from sagmcs.train.serial import evaluate_network
+from sagmcs.train.builder import evaluate_network
 
 BANDS = ((0.0, 1e-3), (1e-3, 0.15), (0.15, 0.3), (0.3, 0.5), (0.5, 1.01))
 

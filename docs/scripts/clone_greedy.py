@@ -25,7 +25,7 @@ from sagmcs.policies import GreedyPolicy, make_policy
 from sagmcs.replay import CompactReplay, EpisodeCollector
 from sagmcs.rollout import evaluate_policy
 from sagmcs.seeds import episode_seed
-from sagmcs.train.serial import evaluate_network
+from sagmcs.train.builder import evaluate_network
 
 
 def greedy_replay(cfg, batches: int, envs: int, seed: int) -> CompactReplay:

@@ -6,8 +6,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from sagmcs.cli import compare_commands, env_commands, experiment_commands, train_commands
-from sagmcs.cli.common import OneLineParser, UsageError, add_config_args, int_list, positive_int
+from sagmcs.cli import (bench_commands, compare_commands, env_commands, experiment_commands,
+                        train_commands)
+from sagmcs.cli.common import OneLineParser, UsageError, add_config_args, positive_int
 from sagmcs.config import ConfigError
 
 
@@ -35,13 +36,7 @@ def build_parser(extend=None) -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="benchmarks").add_subparsers(dest="bench_command",
                                                                       required=True)
-    p = bench.add_parser("env", help="env steps/s with all observations, on one core")
-    add_config_args(p)
-    p.add_argument("--num-envs", type=int_list, default=[64], help="E, or a list like 16,64,256")
-    p.add_argument("--episodes", type=positive_int, default=3, help="timed episodes per E")
-    p.add_argument("--json", action="store_true")
-    p.set_defaults(func=env_commands.cmd_bench_env)
-    train_commands.add_bench_parsers(bench)
+    bench_commands.add_parsers(bench)
 
     cfg = sub.add_parser("config", help="configs").add_subparsers(dest="config_command",
                                                                   required=True)

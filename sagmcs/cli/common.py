@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import contextlib
 import signal
 import sys
 from contextlib import contextmanager
@@ -118,6 +119,36 @@ class TrainingStatus:
                 self.restarts = f"  restarts {row['restarts']['total']}"
         cfe = "–" if self.cfe is None else f"{self.cfe:.3f}"
         return f"{self.rates}eval CFE {cfe}  α {self.alpha:.4f}{self.restarts}"
+
+
+@contextlib.contextmanager
+def training_bar(total: int | None, disabled: bool, first_status: str = "starting",
+                 note: str | None = None):
+    """The training bar on stderr, for the serial and the distributed ``sagmcs train``: yields
+    ``on_progress(row)`` for the trainer's progress rows; ``note`` is printed above it once
+    training has started. A failure before the first episode leaves the error line, no bar."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    status = TrainingStatus()
+    columns = (TextColumn("[bold]train[/]"), BarColumn(),
+               TextColumn("{task.completed}/{task.total} ep" if total else "{task.completed} ep"),
+               TextColumn("{task.fields[status]}"), TimeElapsedColumn())
+    with Progress(*columns, console=console(stderr=True), disable=disabled) as progress:
+        task = progress.add_task("train", total=total, status=first_status)
+
+        def on_progress(row):
+            nonlocal note
+            if note is not None:
+                progress.console.print(note, markup=False, highlight=False, soft_wrap=True)
+                note = None
+            episode = row["episode"] if total is None else min(row["episode"], total)
+            progress.update(task, completed=episode, status=status(row))
+
+        try:
+            yield on_progress
+        except BaseException:
+            if not progress.tasks[0].completed:
+                progress.live.transient = True
+            raise
 
 
 def print_rows(title: str, columns: tuple[str, ...], rows) -> None:

@@ -63,7 +63,7 @@ def cmd_compare(args) -> int:
     from sagmcs.policies import make_policy
     from sagmcs.rollout import evaluate_policy
     from sagmcs.seeds import check_eval_seed
-    from sagmcs.train.serial import evaluate_network
+    from sagmcs.train.builder import evaluate_network
 
     check_eval_seed(args.seed, -(-args.episodes // 64))
     if args.dropout is not None and not 0.0 <= args.dropout <= 1.0:

@@ -1,10 +1,10 @@
-"""``sagmcs env …``, ``sagmcs bench env`` and ``sagmcs config show``."""
+"""``sagmcs env …`` and ``sagmcs config show``."""
 
 from __future__ import annotations
 
 import json
 
-from sagmcs.cli.common import config_from_args, console, metrics_table, print_rows
+from sagmcs.cli.common import config_from_args, console, metrics_table
 from sagmcs.config import config_hash, load_config
 
 
@@ -48,28 +48,6 @@ def cmd_env_rollout(args) -> int:
             f"comm dropout {cfg.env.comm_dropout:g}", [(args.policy, summary)]))
         if args.render:
             out.print(f"episode rendered to {args.render}")
-    return 0
-
-
-def cmd_bench_env(args) -> int:
-    from sagmcs.bench import bench_env, machine_info, pin_to_one_core
-
-    cfg = config_from_args(args)
-    cpu = pin_to_one_core()
-    runs = [bench_env(cfg, e, episodes=args.episodes) for e in args.num_envs]
-    best = max(runs, key=lambda r: r["env_steps_per_s"])
-    report = {"preset": cfg.preset, "pinned_cpu": cpu, **machine_info(),
-              "env_steps_per_s": best["env_steps_per_s"],
-              "agent_steps_per_s": best["agent_steps_per_s"], "num_envs": best["num_envs"],
-              "runs": runs}
-    if args.json:
-        print(json.dumps(report))
-        return 0
-    print_rows(f"env benchmark, preset {cfg.preset}, one core ({report['cpu']}, "
-               f"commit {report['commit']})",
-               ("num envs", "env steps/s", "agent steps/s", "seconds"),
-               ((str(r["num_envs"]), f"{r['env_steps_per_s']:,.0f}",
-                 f"{r['agent_steps_per_s']:,.0f}", f"{r['seconds']:.2f}") for r in runs))
     return 0
 
 

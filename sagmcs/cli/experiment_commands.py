@@ -1,5 +1,5 @@
 """``sagmcs experiment run|status|report``: the paper's studies as grids of training runs.
-``run`` needs Ray and lives in the service layer (``services.experiment_commands``)."""
+``run`` needs Ray and lives in the service layer (``services.commands.experiment``)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``sagmcs train``, ``sagmcs evaluate``, ``sagmcs render`` and the learning benchmarks."""
+"""``sagmcs train``, ``sagmcs evaluate``, ``sagmcs render`` and ``sagmcs plot``."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from sagmcs.cli.common import (TrainingStatus, UsageError, config_from_args, console,
-                               metrics_table, stop_on_signals)
+from sagmcs.cli.common import (UsageError, config_from_args, console, metrics_table,
+                               stop_on_signals, training_bar)
 from sagmcs.config import Config, load_config
 
 
@@ -22,12 +22,11 @@ def _reference_rows(cfg: Config, episodes: int, seed: int, dropout=None):
 
 
 def cmd_train(args) -> int:
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
     import torch
 
     from sagmcs.learning.learner import check_precision
-    from sagmcs.train.serial import train_serial, with_episodes
+    from sagmcs.config import with_episodes
+    from sagmcs.train.serial import train_serial
     from sagmcs.train.threads import training_threads
     if not args.serial:
         raise UsageError("train: the distributed Ray trainer lives in the service layer; run the "
@@ -37,25 +36,10 @@ def cmd_train(args) -> int:
     check_precision(cfg)
     torch.set_num_threads(training_threads(args.threads))
     run_dir = Path(args.run_dir or f"runs/{cfg.preset}-{time.strftime('%Y%m%d-%H%M%S')}")
-    columns = (TextColumn("[bold]train[/]"), BarColumn(), TextColumn("{task.completed}/{task.total} ep"),
-               TextColumn("{task.fields[status]}"), TimeElapsedColumn())
-    with Progress(*columns, console=console(stderr=True), disable=args.json) as progress:
-        task = progress.add_task("train", total=cfg.learning.episodes, status="starting")
-
-        status = TrainingStatus()
-
-        def on_progress(row):
-            progress.update(task, completed=min(row["episode"], cfg.learning.episodes),
-                            status=status(row))
-
-        try:
-            with stop_on_signals() as stopped:
-                result = train_serial(cfg, run_dir, resume=args.resume, on_progress=on_progress,
-                                      tensorboard=args.tensorboard)
-        except BaseException:
-            if not progress.tasks[0].completed:
-                progress.live.transient = True   # refused at start-up: the error line, no bar
-            raise
+    with training_bar(cfg.learning.episodes, args.json) as on_progress:
+        with stop_on_signals() as stopped:
+            result = train_serial(cfg, run_dir, resume=args.resume, on_progress=on_progress,
+                                  tensorboard=args.tensorboard)
     code = report_training(cfg, result, run_dir, args.json)
     return 128 + stopped["signal"] if result.interrupted and stopped["signal"] else code
 
@@ -112,7 +96,7 @@ def cmd_evaluate(args) -> int:
     from sagmcs.env.metrics import summarize
     from sagmcs.policies import make_policy
     from sagmcs.rollout import evaluate_policy
-    from sagmcs.train.serial import evaluate_network
+    from sagmcs.train.builder import evaluate_network
 
     cfg, payload = _checkpoint_config(args)
     rows = []
@@ -141,7 +125,7 @@ def cmd_render(args) -> int:
     from sagmcs.env.render import EpisodeRecorder
     from sagmcs.policies import make_policy
     from sagmcs.rollout import evaluate_policy
-    from sagmcs.train.serial import evaluate_network
+    from sagmcs.train.builder import evaluate_network
 
     cfg, payload = _checkpoint_config(args)
     recorders = []
@@ -218,67 +202,3 @@ def add_parsers(sub) -> dict:
             p.add_argument("--out", required=True, help="GIF path")
             p.set_defaults(func=cmd_render)
     return {"train": train}
-
-
-def _print_report(title: str, report: dict, as_json: bool) -> None:
-    if as_json:
-        print(json.dumps(report))
-        return
-    from rich.table import Table
-    table = Table(title=title)
-    table.add_column("measure")
-    table.add_column("value", justify="right")
-    for key, value in report.items():
-        table.add_row(key, f"{value:,.2f}" if isinstance(value, float) else str(value))
-    console().print(table)
-
-
-def cmd_bench_inference(args) -> int:
-    from sagmcs.bench import bench_inference, machine_info
-    cfg = config_from_args(args)
-    report = {"preset": cfg.preset, "model": cfg.model.kind, **machine_info(),
-              **bench_inference(cfg, args.num_envs)}
-    _print_report(f"inference benchmark, preset {cfg.preset}", report, args.json)
-    return 0
-
-
-def cmd_bench_learner(args) -> int:
-    from sagmcs.bench import bench_learner, machine_info
-    if args.device is not None:
-        args.set = (args.set or []) + [f"learning.device={args.device}"]
-    cfg = config_from_args(args)
-    report = {"preset": cfg.preset, "model": cfg.model.kind, **machine_info(),
-              **bench_learner(cfg, seconds=args.seconds)}
-    _print_report(f"learner benchmark, preset {cfg.preset}", report, args.json)
-    return 0
-
-
-def cmd_bench_replay(args) -> int:
-    from sagmcs.bench import machine_info
-    from sagmcs.models import build_model
-    from sagmcs.replay.bench import bench_replay
-    cfg = config_from_args(args)
-    hidden = getattr(build_model(cfg.model, cfg.env), "hidden_size", 0)
-    report = {"preset": cfg.preset, **machine_info(),
-              **bench_replay(cfg, hidden, cfg.learning.batch_size)}
-    _print_report(f"replay benchmark, preset {cfg.preset}", report, args.json)
-    return 0
-
-
-def add_bench_parsers(bench) -> None:
-    from sagmcs.cli.common import add_config_args, positive_float, positive_int
-    for name, func, helptext in (
-            ("inference", cmd_bench_inference, "agent-forwards/s, fp32 and bf16"),
-            ("learner", cmd_bench_learner, "updates/s and GFLOP/s against the matmul peak"),
-            ("replay", cmd_bench_replay, "bytes per stored step, inserts/s, batch latency")):
-        p = bench.add_parser(name, help=helptext)
-        add_config_args(p)
-        if name == "inference":
-            p.add_argument("--num-envs", type=positive_int, default=64)
-        if name == "learner":
-            p.add_argument("--seconds", type=positive_float, default=3.0,
-                           help="timed seconds per precision")
-            p.add_argument("--device", choices=["auto", "cpu", "cuda"],
-                           help="learning.device (default: the config's, auto)")
-        p.add_argument("--json", action="store_true")
-        p.set_defaults(func=func)

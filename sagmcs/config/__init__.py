@@ -8,7 +8,7 @@ Distances (radii, speeds, obstacle sizes) are given at scale 1 and multiplied by
 Every problem is raised as :class:`ConfigError` with one line that names the field.
 """
 
-from sagmcs.config.loading import config_from_dict, config_hash, load_config
+from sagmcs.config.loading import config_from_dict, config_hash, load_config, with_episodes
 from sagmcs.config.presets import PRESETS, preset
 from sagmcs.config.schema import (Config, ConfigError, EnergyConfig, EnvConfig, EvalConfig,
                                   LearningConfig, ModelConfig, ReplayConfig, RewardConfig,
@@ -17,4 +17,4 @@ from sagmcs.config.validation import validate
 
 __all__ = ["Config", "ConfigError", "EnvConfig", "RewardConfig", "EnergyConfig", "ModelConfig",
            "LearningConfig", "ReplayConfig", "ServicesConfig", "EvalConfig", "PRESETS", "preset",
-           "load_config", "config_from_dict", "validate", "config_hash"]
+           "load_config", "config_from_dict", "validate", "config_hash", "with_episodes"]

@@ -160,6 +160,15 @@ def _finite(value: int | float) -> bool:
         return False
 
 
+def with_episodes(cfg: Config, episodes: int | None) -> Config:
+    """``cfg`` with ``learning.episodes`` set (a command's ``--episodes``; None: unchanged)."""
+    if episodes is None:
+        return cfg
+    if episodes < 1:
+        raise ConfigError(f"--episodes: expected an integer >= 1, got {episodes}")
+    return replace(cfg, learning=replace(cfg.learning, episodes=int(episodes)))
+
+
 def config_hash(cfg: Config) -> str:
     blob = json.dumps(cfg.to_dict(), sort_keys=True, default=list).encode()
     return hashlib.sha256(blob).hexdigest()[:16]

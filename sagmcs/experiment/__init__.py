@@ -1,5 +1,5 @@
 """The paper's studies (§5) as grids of ordinary training runs: definitions, trial status and
-reports. Running a grid on Ray lives in ``services.experiment``.
+reports. Running a grid on Ray lives in ``services.run.experiment``.
 
     study = STUDIES["table1"]
     grid = Grid.create("runs/table1", study, preset="small", seeds=2)

@@ -32,7 +32,7 @@ def heldout(trial: Trial, checkpoint: str, episodes: int, seed: int,
     """Per-episode metrics of the trial's ``checkpoint`` (best or latest) on the held-out seeds;
     cached in the trial's directory."""
     from sagmcs.train import checkpoint as ckpt
-    from sagmcs.train.serial import evaluate_network
+    from sagmcs.train.builder import evaluate_network
     tag = "own" if dropout is None else f"{dropout:g}"
     cache = trial.path / f"heldout-{checkpoint}-{episodes}x{seed}-p{tag}.npz"
     if cache.is_file():

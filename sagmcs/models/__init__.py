@@ -57,6 +57,12 @@ def build_model(model_cfg: ModelConfig, env_cfg: EnvConfig) -> nn.Module:
     raise ValueError(f"model.kind: unknown kind {kind!r}; choose ms_sdrgn, dqn, dgn or maac")
 
 
+def recurrent_size(model_cfg: ModelConfig) -> int:
+    """Width of the recurrent state the network of ``model_cfg`` carries between steps (0: none),
+    what a replay stores per UAV-step: read from the config, no network built."""
+    return int(model_cfg.hidden) if model_cfg.kind == "ms_sdrgn" and model_cfg.recurrent else 0
+
+
 def obs_to_torch(obs: dict[str, np.ndarray], adjacency: np.ndarray,
                  device: str | torch.device = "cpu") -> dict[str, Tensor]:
     """The env's batched observation (E, U, …) and adjacency (E, U, U) as model input tensors."""
@@ -66,5 +72,5 @@ def obs_to_torch(obs: dict[str, np.ndarray], adjacency: np.ndarray,
     return inp
 
 
-__all__ = ["ABLATIONS", "build_model", "obs_to_torch", "GraphQNetwork", "MAAC", "GraphAttention",
+__all__ = ["ABLATIONS", "build_model", "recurrent_size", "obs_to_torch", "GraphQNetwork", "MAAC", "GraphAttention",
            "agent_views", "masked_attention"]

@@ -9,41 +9,21 @@ dataclass, a docstring per field). The same seed gives the same run.
 from __future__ import annotations
 
 import sys
-from dataclasses import replace
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 import torch
 
-from sagmcs.config import Config, ConfigError
-from sagmcs.env.batched import SagMcsEnv
+from sagmcs.config import Config
 from sagmcs.env.metrics import summarize
-from sagmcs.learning.actor import NetworkActor
 from sagmcs.learning.demonstrations import Demonstrations
-from sagmcs.learning.learner import make_learner
-from sagmcs.models import build_model
-from sagmcs.replay import CompactReplay, RateLimiter
-from sagmcs.rollout import evaluate_policy, play_episodes
+from sagmcs.rollout import play_episodes
 from sagmcs.seeds import episode_seed
 from sagmcs.train import checkpoint as ckpt
+from sagmcs.train.builder import Builder, evaluate_network
 from sagmcs.train.loop import Counters, TrainingLoop, TrainResult, stop_deferred
 from sagmcs.train.rundir import RunDir
-
-
-def evaluate_network(cfg: Config, weights: dict[str, torch.Tensor], alpha: float,
-                     episodes: int, seed: int, dropout: float | None = None,
-                     recorder_factory=None, on_step=None) -> dict[str, np.ndarray]:
-    """Final metrics of the greedy-free (ε = 0) policy given by ``weights`` on fixed seeds."""
-    model = build_model(cfg.model, cfg.env)
-
-    def make_actor(env: SagMcsEnv) -> NetworkActor:
-        actor = NetworkActor(cfg, model, seed=seed, mode="eval")
-        actor.load_weights(weights, version=0, alpha=alpha)
-        return actor
-
-    return evaluate_policy(cfg, make_actor, episodes, seed=seed, dropout=dropout,
-                           recorder_factory=recorder_factory, on_step=on_step)
 
 
 def train_serial(cfg: Config, run_dir: str | Path, resume: bool = False,
@@ -108,14 +88,15 @@ class SerialParts:
     def __init__(self, cfg: Config, run: RunDir, resume: bool):
         ln = cfg.learning
         self.cfg, self.run = cfg, run
+        builder = Builder(cfg)
         torch.manual_seed(ln.seed)
         self.rng = np.random.default_rng(ln.seed)
-        self.learner = make_learner(cfg)
-        self.actor = NetworkActor(cfg, build_model(cfg.model, cfg.env), seed=ln.seed + 1)
-        self.hidden_size = getattr(self.learner.model, "hidden_size", 0)
-        self.replay = CompactReplay(cfg.env, cfg.replay.capacity, self.hidden_size, seed=ln.seed + 2)
-        self.ratio = serial_rate_limiter(cfg)
-        self.env = SagMcsEnv(cfg.env, cfg.reward, num_envs=cfg.services.envs_per_actor, seed=0)
+        self.learner = builder.make_learner()
+        self.actor = builder.make_actor(seed=ln.seed + 1)
+        self.hidden_size = builder.recurrent_size
+        self.replay = builder.make_replay(cfg.replay.capacity, seed=ln.seed + 2)
+        self.ratio = builder.make_rate_limiter()    # asked after every inserted batch
+        self.env = builder.make_env()
         self.demo = Demonstrations(cfg, self.env, self.hidden_size, seed=ln.seed + 3)
         self.counters = _restore(cfg, run, self) if resume else Counters()
         self.policy = self.demo.wrap(self.actor)
@@ -185,13 +166,6 @@ class SerialParts:
                          self.learner.temperature, card)
 
 
-def serial_rate_limiter(cfg: Config) -> RateLimiter:
-    """The serial trainer's replay ratio: the rate limiter of a replay shard, asked after every
-    inserted batch how many updates ``replay.samples_per_insert`` allows."""
-    return RateLimiter(max(cfg.replay.min_size, cfg.learning.batch_size),
-                       cfg.replay.samples_per_insert, cfg.learning.batch_size)
-
-
 def _restore(cfg: Config, run: RunDir, parts: SerialParts) -> Counters:
     """Loads ``latest.pt`` into the learner, the RNG streams, the replay ratio and the replays;
     a checkpoint without a replay (older, or ``learning.checkpoint_replay=false``) resumes with
@@ -217,12 +191,4 @@ def _restore(cfg: Config, run: RunDir, parts: SerialParts) -> Counters:
     return counters
 
 
-def with_episodes(cfg: Config, episodes: int | None) -> Config:
-    if episodes is None:
-        return cfg
-    if episodes < 1:
-        raise ConfigError(f"--episodes: expected an integer >= 1, got {episodes}")
-    return replace(cfg, learning=replace(cfg.learning, episodes=int(episodes)))
-
-
-__all__ = ["train_serial", "SerialParts", "evaluate_network", "serial_rate_limiter", "with_episodes"]
+__all__ = ["train_serial", "SerialParts"]

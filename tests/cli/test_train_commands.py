@@ -9,7 +9,7 @@ from PIL import Image
 
 from sagmcs.env.metrics import DIAGNOSTIC_NAMES, summarize
 from sagmcs.train.checkpoint import load_checkpoint
-from sagmcs.train.serial import evaluate_network
+from sagmcs.train.builder import evaluate_network
 
 from cli_helpers import QUICK, run  # tests/cli is on sys.path (pytest rootdir-less import)
 

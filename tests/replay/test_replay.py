@@ -13,7 +13,7 @@ from sagmcs.env.batched import SagMcsEnv
 from sagmcs.env.physics import NUM_ACTIONS
 from sagmcs.replay import (CompactReplay, Episode, EpisodeCollector, Recent,
                            full_obs_bytes_per_step, pack_adjacency, uniform, unpack_adjacency)
-from sagmcs.replay.bench import bench_replay
+from sagmcs.bench.replay import bench_replay
 
 observe_mod = importlib.import_module("sagmcs.env.observe")
 OBS_KEYS = ("local", "satellite", "satellite_cell", "self")

@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 
 from sagmcs.config import load_config
-from sagmcs.train.serial import train_serial, with_episodes
+from sagmcs.config import with_episodes
+from sagmcs.train.serial import train_serial
 
 #: A few seconds of training on the tiny preset: 8 episodes of 10 steps, 16 updates,
 #: evaluations at 8 and 16 updates (the same quick settings as tests/train/test_serial.py).

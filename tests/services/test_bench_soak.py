@@ -8,7 +8,7 @@ import sys
 import pytest
 from scipy import stats
 
-from services.bench_soak import slope_per_hour, summarize
+from services.bench.soak import slope_per_hour, summarize
 
 
 def test_slope_is_the_least_squares_fit_in_mib_per_hour():
@@ -64,7 +64,7 @@ def test_bench_soak_bad_minutes_exit_2():
 
 
 def test_table_has_a_row_per_component_and_dashes_for_missing_rates(capsys):
-    from services.bench_soak import print_table
+    from services.bench.soak import print_table
     summary = [{"name": "learner", "first_mib": 500.2, "last_mib": 530.0, "peak_mib": 540.0,
                 "growth_mib_per_h": 12.34, "second_half_growth_mib_per_h": -1.0,
                 "after_fill_growth_mib_per_h": None}]

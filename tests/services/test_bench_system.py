@@ -59,7 +59,7 @@ def test_bench_system_bad_repeats_exit_2():
 
 
 def test_summary_takes_medians_and_the_range_of_the_ratios():
-    from services.bench_system import summarize
+    from services.bench.system import summarize
     runs = [{"mode": "serial", "repeat": i, "env_steps_per_s": e, "updates_per_s": e / 10,
              "speedup_vs_serial": 1.0, "updates_vs_serial": 1.0}
             for i, e in ((1, 200.0), (2, 180.0), (3, 190.0))]
@@ -87,7 +87,7 @@ def test_summary_takes_medians_and_the_range_of_the_ratios():
 
 
 def test_no_interval_when_a_run_made_no_progress_in_its_window():
-    from services.bench_system import ratio_interval
+    from services.bench.system import ratio_interval
     assert ratio_interval([1.1, 0.0], "updates") == {}          # a geometric mean of 0 is none
     assert set(ratio_interval([1.1, 0.9], "updates")) == {"updates_geomean", "updates_ci95"}
 
@@ -99,7 +99,7 @@ def test_bench_system_bad_seconds_exit_2():
 
 
 def test_table_has_a_row_per_mode_with_speedup_and_learner_timing(capsys):
-    from services.bench_system import print_table
+    from services.bench.system import print_table
     runs = [{"mode": "serial", "env_steps_per_s": 140.0, "updates_per_s": 14.0,
              "speedup_vs_serial": 1.0, "updates_vs_serial": 1.0, "seconds": 60.0,
              "window_samples_per_insert": 6.4},
@@ -117,7 +117,7 @@ def test_table_has_a_row_per_mode_with_speedup_and_learner_timing(capsys):
 
 
 def test_rounds_get_a_column_and_a_summary_table(capsys):
-    from services.bench_system import print_table, summarize
+    from services.bench.system import print_table, summarize
     runs = [{"mode": "serial", "repeat": 1, "env_steps_per_s": 200.0, "updates_per_s": 20.0,
              "speedup_vs_serial": 1.0, "updates_vs_serial": 1.0, "seconds": 60.0},
             {"mode": "ray, 2 actors", "repeat": 1, "env_steps_per_s": 210.0, "updates_per_s": 19.0,

@@ -20,8 +20,8 @@ import grpc
 import pytest
 
 from sagmcs.train import checkpoint as ckpt
-from services.api import evaluator_pb2 as pb
-from services.api import evaluator_pb2_grpc as pb_grpc
+from services.api.v1 import evaluator_pb2 as pb
+from services.api.v1 import evaluator_pb2_grpc as pb_grpc
 
 pytestmark = pytest.mark.slow
 

@@ -30,7 +30,7 @@ def test_one_parser_tree_for_every_command():
     """`sagmcs` has one parser tree: the service commands sit beside the simulator's, and
     `train` without --serial is the distributed trainer's (its flags are in the same parser)."""
     from services.cli import build_parser
-    from services.flags import CONFIG_PORT
+    from services.commands.flags import CONFIG_PORT
     parser = build_parser()
     args = parser.parse_args(["train", "--preset", "tiny", "--num-actors", "2", "--grpc-port",
                               "--metrics-port", "0"])

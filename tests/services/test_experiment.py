@@ -116,7 +116,7 @@ def test_a_trial_stopped_before_it_wrote_anything_starts_over(tmp_path):
     trial's status is then "new", and running it again trains it from the start."""
     from sagmcs.config import load_config
     from sagmcs.train.rundir import RunDir
-    from services.experiment import run_trial
+    from services.run.experiment import run_trial
     cfg = load_config("tiny", [*SETS[1:], "learning.episodes=4"])
     path = tmp_path / "trial"
     RunDir(path).prepare(cfg, resume=False)            # as far as the cancelled set-up got

@@ -19,9 +19,9 @@ from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
 
 from sagmcs.env import metrics as env_metrics
 from sagmcs.train.rundir import RunDir, read_jsonl
-from services.api import evaluator_pb2 as pb
-from services.api import evaluator_pb2_grpc as pb_grpc
-from services.grpc_server import (DIAGNOSTIC_NAMES, METRIC_NAMES, SERVICE_NAME, NotReady,
+from services.api.v1 import evaluator_pb2 as pb
+from services.api.v1 import evaluator_pb2_grpc as pb_grpc
+from services.api.grpc_server import (DIAGNOSTIC_NAMES, METRIC_NAMES, SERVICE_NAME, NotReady,
                                   RunDirSource, serve)
 
 DEADLINE = 20.0   # seconds; every call and stream in these tests is bounded by it

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from sagmcs.train import checkpoint as ckpt
-from services.launcher import few_cores_note
+from services.commands.train import few_cores_note
 
 pytestmark = pytest.mark.slow
 

@@ -1,4 +1,4 @@
-"""services.learner without a cluster: how many batches one sample call asks for, and the
+"""services.actors.learner without a cluster: how many batches one sample call asks for, and the
 target values computed ahead on a second thread."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import torch
 
 from sagmcs.config import load_config
 from sagmcs.replay import full_obs_bytes_per_step
-from services.learner import CHUNK_BYTES, TargetPrefetch, batches_per_call
+from services.actors.learner import CHUNK_BYTES, TargetPrefetch, batches_per_call
 
 
 def test_a_sample_call_asks_for_sample_batches_while_the_chunk_fits():

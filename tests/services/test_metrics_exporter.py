@@ -15,7 +15,7 @@ from prometheus_client.parser import text_string_to_metric_families
 
 from sagmcs.env.metrics import DIAGNOSTIC_NAMES
 from sagmcs.train.rundir import read_jsonl
-from services.metrics import METRIC_FAMILIES, POLICY_LAG_BUCKETS, REWARD_TERMS, MetricsExporter
+from services.api.metrics import METRIC_FAMILIES, POLICY_LAG_BUCKETS, REWARD_TERMS, MetricsExporter
 
 REQUIRED = {  # DESIGN §4.4 and the learner's time, name as exposed → type
     "sagmcs_eval_cfe": "gauge", "sagmcs_eval_coverage": "gauge", "sagmcs_eval_fairness": "gauge",

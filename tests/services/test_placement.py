@@ -1,4 +1,4 @@
-"""services.placement: the core plan, and pinning a real process's threads by pid."""
+"""services.run.placement: the core plan, and pinning a real process's threads by pid."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from services.placement import CorePlan, learner_threads, pin, renice, split_cores
+from services.run.placement import CorePlan, learner_threads, pin, renice, split_cores
 from sagmcs.config import load_config
 
 needs_two_cores = pytest.mark.skipif(

@@ -10,7 +10,7 @@ import urllib.request
 
 import pytest
 
-from services.metrics import MetricsExporter
+from services.api.metrics import MetricsExporter
 
 pytestmark = pytest.mark.slow
 

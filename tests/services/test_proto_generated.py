@@ -1,4 +1,4 @@
-"""The committed modules in services/api/ are what proto/generate.sh makes of proto/."""
+"""The committed modules in services/api/v1/ are what proto/generate.sh makes of proto/."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-API = ROOT / "services" / "api"
+API = ROOT / "services" / "api" / "v1"
 
 
 def committed_tools_version() -> str:
@@ -34,7 +34,7 @@ def test_generated_modules_are_up_to_date(tmp_path):
     fresh = sorted(p.name for p in tmp_path.iterdir())
     assert fresh == ["evaluator_pb2.py", "evaluator_pb2.pyi", "evaluator_pb2_grpc.py"]
     committed = sorted(p.name for p in API.iterdir() if p.is_file() and p.name != "__init__.py")
-    assert committed == fresh, "services/api/ holds files generate.sh does not make"
+    assert committed == fresh, "services/api/v1/ holds files generate.sh does not make"
     stale = [name for name in fresh if (tmp_path / name).read_bytes() != (API / name).read_bytes()]
     assert not stale, f"run proto/generate.sh: {stale} differ from proto/sagmcs/v1/evaluator.proto"
 

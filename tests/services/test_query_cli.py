@@ -1,4 +1,4 @@
-"""``python -m services.query``: the client in a subprocess against a real server on 127.0.0.1."""
+"""``python -m services.commands.query``: the client in a subprocess against a real server on 127.0.0.1."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from sagmcs.train.rundir import RunDir, read_jsonl
-from services.grpc_server import DIAGNOSTIC_NAMES, METRIC_NAMES, RunDirSource, serve
+from services.api.grpc_server import DIAGNOSTIC_NAMES, METRIC_NAMES, RunDirSource, serve
 
 ROOT = Path(__file__).resolve().parents[2]
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
@@ -20,7 +20,7 @@ ENV.pop("SAGMCS_TOKEN", None)
 
 
 def query(*argv, timeout=60):
-    return subprocess.run([sys.executable, "-m", "services.query", *map(str, argv)], cwd=ROOT,
+    return subprocess.run([sys.executable, "-m", "services.commands.query", *map(str, argv)], cwd=ROOT,
                           env=ENV, capture_output=True, text=True, timeout=timeout)
 
 
@@ -229,13 +229,13 @@ def test_token(server):
     one_line_error(query("status", "--target", guarded, "--token", "wrong"), 1, "unauthenticated")
     assert query("status", "--target", guarded, "--token", token, "--json").returncode == 0
     env = {**ENV, "SAGMCS_TOKEN": token}
-    proc = subprocess.run([sys.executable, "-m", "services.query", "latest", "--target", guarded,
+    proc = subprocess.run([sys.executable, "-m", "services.commands.query", "latest", "--target", guarded,
                            "--json"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
 
 
 def test_the_client_does_not_import_torch():
-    code = ("import sys, services.query; "
+    code = ("import sys, services.commands.query; "
             "bad = [m for m in ('torch', 'sagmcs', 'ray') if m in sys.modules]; "
             "print(bad); assert not bad")
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=ENV, capture_output=True,

@@ -22,14 +22,16 @@ import ray  # noqa: E402
 from sagmcs.config import load_config  # noqa: E402
 from sagmcs.env.metrics import summarize  # noqa: E402
 from sagmcs.train import checkpoint as ckpt  # noqa: E402
-from sagmcs.train.serial import evaluate_network, train_serial, with_episodes  # noqa: E402
-from services.api import evaluator_pb2 as pb  # noqa: E402
-from services.api import evaluator_pb2_grpc as pb_grpc  # noqa: E402
-from services.launcher import Endpoints, start_ray, train_distributed  # noqa: E402
+from sagmcs.config import with_episodes  # noqa: E402
+from sagmcs.train.builder import evaluate_network  # noqa: E402
+from sagmcs.train.serial import train_serial  # noqa: E402
+from services.api.v1 import evaluator_pb2 as pb  # noqa: E402
+from services.api.v1 import evaluator_pb2_grpc as pb_grpc  # noqa: E402
+from services.run.launch import Endpoints, start_ray, train_distributed  # noqa: E402
 from sagmcs.replay import concat_batches  # noqa: E402
 from sagmcs.rollout import play_episodes  # noqa: E402
-from services.learner import split  # noqa: E402
-from services.replay_shard import ReplayShard  # noqa: E402
+from services.actors.learner import split  # noqa: E402
+from services.actors.replay_shard import ReplayShard  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
@@ -216,7 +218,7 @@ def test_grpc_status_during_training_lists_components(first_run):
 
 
 def test_the_learner_runs_on_a_core_of_its_own(first_run):
-    from services.placement import split_cores
+    from services.run.placement import split_cores
     cores = CORES[first_run[0]]
     plan = split_cores(sorted(os.sched_getaffinity(0))[:2], 2)     # the 2-CPU cluster's cores
     if plan is None:                       # a 1-core machine: nothing to split, nothing pinned
@@ -366,8 +368,8 @@ def test_replay_shard_rate_limits_with_timeouts(cluster):
 
 
 def test_the_learner_trains_on_a_chunk_of_batches_per_sample_call(cluster, tmp_path):
-    from services.learner import LearnerActor
-    from services.rollout import WeightsStore
+    from services.actors.learner import LearnerActor
+    from services.actors.weights import WeightsStore
     cfg = quick_cfg("services.sample_batches=4", "services.num_shards=1")
     episodes, hidden = _episodes(cfg)                  # 2 episodes of 10 steps
     shard = ReplayShard.remote(cfg, 0, 400, hidden, 33, 100.0, 1e6)
@@ -390,8 +392,8 @@ def test_the_learner_trains_on_a_chunk_of_batches_per_sample_call(cluster, tmp_p
 @pytest.mark.parametrize("interval, least, most", [(1000, 8, 8), (3, 3, 7)])
 def test_the_shards_compute_the_target_values_the_learner_trains_on(cluster, tmp_path, interval,
                                                                     least, most):
-    from services.learner import LearnerActor
-    from services.rollout import WeightsStore
+    from services.actors.learner import LearnerActor
+    from services.actors.weights import WeightsStore
     cfg = quick_cfg("services.sample_batches=4", "services.num_shards=1",
                     f"learning.target_update_interval={interval}")
     episodes, hidden = _episodes(cfg)
@@ -434,7 +436,7 @@ class GatedStore:
 
 
 def test_the_learner_trains_on_while_the_store_takes_its_weights(cluster, tmp_path):
-    from services.learner import LearnerActor
+    from services.actors.learner import LearnerActor
     cfg = quick_cfg("services.num_shards=1", "services.sample_batches=1")
     episodes, hidden = _episodes(cfg)
     shard = ReplayShard.remote(cfg, 0, 400, hidden, 9, 100.0, 1e6)

@@ -5,7 +5,7 @@ import pytest
 
 from sagmcs.config import load_config
 from sagmcs.replay import CompactReplay
-from services.replay_shard import shard_capacity
+from services.actors.replay_shard import shard_capacity
 
 H = 16
 

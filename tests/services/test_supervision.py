@@ -1,4 +1,4 @@
-"""The supervision rules of services/supervision.py (DESIGN §4.5), call by call: which failures
+"""The supervision rules of services/run/supervision.py (DESIGN §4.5), call by call: which failures
 count a restart, when a component is re-created, what a recovered call resets. The handles here
 are plain objects (re-creation kills only Ray actors, so no cluster starts); the kills of real
 actors are tests/services/test_ray_training.py and test_chaos.py."""
@@ -8,7 +8,7 @@ import itertools
 import pytest
 import ray.exceptions
 
-from services.supervision import MAX_FAILURES, Component, TaskFailed, TrainingFailed, \
+from services.run.supervision import MAX_FAILURES, Component, TaskFailed, TrainingFailed, \
     stop_after_failure
 from sagmcs.train.loop import Counters
 

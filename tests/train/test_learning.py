@@ -12,7 +12,8 @@ from sagmcs.config import load_config
 from sagmcs.policies import GreedyPolicy, RandomPolicy
 from sagmcs.rollout import evaluate_policy
 from sagmcs.train.checkpoint import load_checkpoint
-from sagmcs.train.serial import evaluate_network, train_serial
+from sagmcs.train.builder import evaluate_network
+from sagmcs.train.serial import train_serial
 
 pytestmark = pytest.mark.slow
 

@@ -14,9 +14,11 @@ from sagmcs.env.metrics import summarize
 from sagmcs.learning.learner import make_learner
 from sagmcs.models import ABLATIONS
 from sagmcs.train import checkpoint as ckpt
-from sagmcs.train import serial
+from sagmcs.train import builder
 from sagmcs.train.rundir import RunDirError
-from sagmcs.train.serial import evaluate_network, train_serial, with_episodes
+from sagmcs.config import with_episodes
+from sagmcs.train.builder import evaluate_network
+from sagmcs.train.serial import train_serial
 
 QUICK = ["env.episode_length=10", "replay.min_size=20", "learning.batch_size=8",
          "eval.episodes=2", "eval.interval_updates=8", "replay.samples_per_insert=1.6"]
@@ -278,9 +280,9 @@ def test_resume_starts_from_the_checkpointed_learner_and_rng_states(tmp_path, mo
         learners.append(make_learner(c))
         return learners[-1]
 
-    monkeypatch.setattr(serial, "make_learner", capture_learner)
+    monkeypatch.setattr(builder, "make_learner", capture_learner)
 
-    class Actor(serial.NetworkActor):
+    class Actor(builder.NetworkActor):
         def __init__(self, *args, **kw):
             super().__init__(*args, **kw)
             actors.append(self)
@@ -294,13 +296,13 @@ def test_resume_starts_from_the_checkpointed_learner_and_rng_states(tmp_path, mo
                 seen["alpha"], seen["version"] = alpha, version
             super().load_weights(weights, version, alpha)
 
-    class Replay(serial.CompactReplay):
+    class Replay(builder.CompactReplay):
         def sample(self, batch_size, rng=None, *args, **kw):
             seen.setdefault("numpy_rng", copy.deepcopy(rng.bit_generator.state))
             return super().sample(batch_size, rng, *args, **kw)
 
-    monkeypatch.setattr(serial, "NetworkActor", Actor)
-    monkeypatch.setattr(serial, "CompactReplay", Replay)
+    monkeypatch.setattr(builder, "NetworkActor", Actor)
+    monkeypatch.setattr(builder, "CompactReplay", Replay)
     second = train_serial(cfg, tmp_path / "run", resume=True)
     assert second.counters.episodes == 8 and second.counters.updates > first.counters.updates
     assert len(learners) == 1 and {"learner", "numpy_rng"} <= set(seen)

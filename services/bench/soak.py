@@ -108,8 +108,8 @@ def summarize(samples: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def bench_soak(cfg, minutes: float, interval: float) -> dict[str, Any]:
     from sagmcs.bench import machine_info
-    from sagmcs.train.serial import with_episodes
-    from services.launcher import train_distributed
+    from sagmcs.config import with_episodes
+    from services.run.launch import train_distributed
 
     sampler = Sampler(interval)
     with tempfile.TemporaryDirectory() as tmp:
@@ -124,10 +124,10 @@ def bench_soak(cfg, minutes: float, interval: float) -> dict[str, Any]:
 
 def replay_budget(cfg) -> int:
     """Bytes of every shard's preallocated arrays: what the replay may grow into."""
-    from sagmcs.models import build_model
+    from sagmcs.models import recurrent_size
     from sagmcs.replay import CompactReplay
-    from services.replay_shard import shard_capacity
-    hidden = build_model(cfg.model, cfg.env).hidden_size
+    from services.actors.replay_shard import shard_capacity
+    hidden = recurrent_size(cfg.model)
     S = cfg.services.num_shards
     return S * CompactReplay(cfg.env, shard_capacity(cfg, S, hidden), hidden).nbytes()
 

@@ -1,10 +1,7 @@
-"""Rollout actors and the weights store (DESIGN §4.1).
-
-:class:`WeightsStore` holds the latest published weights as an ObjectRef (the learner makes one
-``ray.put`` per version and hands the ref over inside a list, so Ray does not resolve it), with its
-version and α. :class:`RolloutActor` runs E batched envs and a :class:`NetworkActor`; each
-``run()`` call checks the version, pulls new weights when it moved, plays one batch of whole
-episodes, stamps them with the version and sends them to its replay shard in one call.
+"""Rollout actors (DESIGN §4.1): :class:`RolloutActor` runs E batched envs and a
+:class:`NetworkActor`; each ``run()`` call checks the weights store's version, pulls new weights
+when it moved, plays one batch of whole episodes, stamps them with the version and sends them to
+its replay shard in one call.
 """
 
 from __future__ import annotations
@@ -16,47 +13,10 @@ from typing import Any
 import numpy as np
 import ray
 
-from sagmcs.env.batched import SagMcsEnv
-from sagmcs.learning.actor import NetworkActor
-from sagmcs.models import build_model
 from sagmcs.rollout import play_episodes
-from services.faults import FaultPoint
-
-
-@ray.remote(num_cpus=0.01, max_restarts=-1)
-class WeightsStore:
-    def __init__(self):
-        self.version = -1
-        self.alpha = None
-        self.ref = None
-
-    def set(self, ref_list: list, version: int, alpha: float) -> None:
-        self.ref, self.version, self.alpha = ref_list[0], int(version), float(alpha)
-
-    def latest(self, known_version: int = -2) -> tuple[int, float, list] | None:
-        """(version, alpha, [ref]) when the version differs from ``known_version``, else None."""
-        if self.ref is None or self.version == known_version:
-            return None
-        return self.version, self.alpha, [self.ref]
-
-    def get_version(self) -> int:
-        return self.version
-
-
-def fetch_weights(store, known_version: int, timeout: float = 30.0):
-    """(version, alpha, weights) from the store, or None when unchanged, nothing published yet or
-    the store cannot answer now."""
-    try:
-        found = ray.get(store.latest.remote(known_version), timeout=timeout)
-        if found is None:
-            return None
-        version, alpha, (ref,) = found
-        return version, alpha, ray.get(ref, timeout=timeout)
-    except (ray.exceptions.RayActorError, ray.exceptions.ObjectLostError,
-            ray.exceptions.GetTimeoutError):
-        # the store is restarting, or the learner that owned the weights died: keep acting with
-        # the weights held, ask again next batch
-        return None
+from sagmcs.train.builder import Builder
+from services.actors.faults import FaultPoint
+from services.actors.weights import fetch_weights
 
 
 @ray.remote(num_cpus=0.25, max_restarts=3, max_task_retries=0)
@@ -69,13 +29,12 @@ class RolloutActor:
         self.cfg, self.index = cfg, int(index)
         self.store = self.shard = None      # handed over with every run() call
         self.insert_timeout = float(insert_timeout)
-        ln = cfg.learning
-        model = build_model(cfg.model, cfg.env)
-        self.hidden_size = getattr(model, "hidden_size", 0)
-        seed = int(np.random.SeedSequence([ln.seed, index, 0xAC7]).generate_state(1)[0])
-        self.actor = NetworkActor(cfg, model, seed=seed)
+        builder = Builder(cfg)
+        self.hidden_size = builder.recurrent_size
+        seed = int(np.random.SeedSequence([cfg.learning.seed, index, 0xAC7]).generate_state(1)[0])
+        self.actor = builder.make_actor(seed)
         self.actor.version = -1
-        self.env = SagMcsEnv(cfg.env, cfg.reward, num_envs=cfg.services.envs_per_actor, seed=0)
+        self.env = builder.make_env()
         self.pending: list = []          # episodes whose insert timed out, sent first next time
         self.episodes = self.env_steps = self.batches = 0
         self.fault = FaultPoint("rollout")
@@ -142,4 +101,4 @@ class RolloutActor:
                 "train_cfe": train_cfe, "seconds": time.monotonic() - started}
 
 
-__all__ = ["RolloutActor", "WeightsStore", "fetch_weights"]
+__all__ = ["RolloutActor"]

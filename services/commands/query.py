@@ -1,10 +1,10 @@
 """``sagmcs query``: the command-line client of the gRPC query API.
 
-    python -m services.query status   --target 127.0.0.1:50051 [--json]
-    python -m services.query latest   --target 127.0.0.1:50051
-    python -m services.query history  --target 127.0.0.1:50051 [--since-updates N] [--limit N]
-    python -m services.query watch    --target 127.0.0.1:50051 [--count N] [--include-latest]
-    python -m services.query evaluate --target 127.0.0.1:50051 --episodes 8 [--seed S] [--dropout P]
+    python -m services.commands.query status   --target 127.0.0.1:50051 [--json]
+    python -m services.commands.query latest   --target 127.0.0.1:50051
+    python -m services.commands.query history  --target 127.0.0.1:50051 [--since-updates N] [--limit N]
+    python -m services.commands.query watch    --target 127.0.0.1:50051 [--count N] [--include-latest]
+    python -m services.commands.query evaluate --target 127.0.0.1:50051 --episodes 8 [--seed S] [--dropout P]
 
 Tables show the metrics and, below them, the behaviour diagnostics (drained share, station visits,
 collisions, mean reward terms); ``--json`` has both, flat, as in ``evaluations.jsonl``.
@@ -23,14 +23,13 @@ from typing import Any
 
 import grpc
 
-from services.api import evaluator_pb2 as pb
-from services.api import evaluator_pb2_grpc as pb_grpc
-from services.query_args import (DEFAULT_TIMEOUT_S, EVALUATE_TIMEOUT_S, PROG, QueryError,  # noqa: F401
+from services.api.v1 import evaluator_pb2 as pb
+from services.api.convert import (COUNTER_NAMES, DIAGNOSTIC_NAMES, METRIC_NAMES,  # noqa: F401
+                                  evaluate_dict, evaluation_dict, status_dict)
+from services.api.v1 import evaluator_pb2_grpc as pb_grpc
+from services.commands.query_args import (DEFAULT_TIMEOUT_S, EVALUATE_TIMEOUT_S, PROG, QueryError,  # noqa: F401
                                  build_parser)
 
-METRIC_NAMES = tuple(f.name for f in pb.Metrics.DESCRIPTOR.fields)
-#: Behaviour diagnostics of an evaluation (the fields of ``sagmcs.v1.Diagnostics``).
-DIAGNOSTIC_NAMES = tuple(f.name for f in pb.Diagnostics.DESCRIPTOR.fields)
 #: Column titles of the diagnostics in the tables (reward terms: their mean per UAV-step).
 DIAGNOSTIC_TITLES = {"drained_share": "drained", "station_visits": "station visits",
                      "collisions": "collisions", "r_self": "r_self", "r_swarm": "r_swarm",
@@ -42,38 +41,6 @@ DIAGNOSTIC_UNITS = {"drained_share": "share of UAV-steps begun with an empty bat
                                                                "r_energy", "shaping")}}
 DIAGNOSTICS_NOTE = ("drained: UAV-steps begun with an empty battery; station visits, collisions: "
                     "per UAV-episode; r_*, shaping: per UAV-step")
-COUNTER_NAMES = tuple(f.name for f in pb.Counters.DESCRIPTOR.fields)
-
-
-# ------------------------------------------------------------------------------ conversions
-
-def _metrics_dict(metrics: pb.Metrics | pb.Diagnostics,
-                  names: tuple[str, ...] = METRIC_NAMES) -> dict[str, dict[str, float]]:
-    return {k: {"mean": getattr(metrics, k).mean, "std": getattr(metrics, k).std} for k in names}
-
-
-def _diagnostics_dict(diagnostics: pb.Diagnostics) -> dict[str, dict[str, float]]:
-    return _metrics_dict(diagnostics, DIAGNOSTIC_NAMES)
-
-
-def evaluation_dict(e: pb.Evaluation) -> dict[str, Any]:
-    """An evaluation in the shape of an ``evaluations.jsonl`` line (plus its index)."""
-    return {"index": e.index, "step": e.step, "episode": e.episode, "updates": e.updates,
-            "weights_version": e.weights_version, "time": e.time, **_metrics_dict(e.metrics),
-            **_diagnostics_dict(e.diagnostics)}
-
-
-def status_dict(s: pb.GetStatusResponse) -> dict[str, Any]:
-    return {"counters": {k: getattr(s.counters, k) for k in COUNTER_NAMES},
-            "components": [{"name": c.name, "state": c.state, "pid": c.pid, "restarts": c.restarts}
-                           for c in s.components],
-            "run_dir": s.run_dir, "config_hash": s.config_hash, "time": s.time}
-
-
-def evaluate_dict(r: pb.EvaluateResponse) -> dict[str, Any]:
-    return {"weights_version": r.weights_version, "updates": r.updates, "episodes": r.episodes,
-            "seed": r.seed, "comm_dropout": r.comm_dropout, "seconds": r.seconds,
-            **_metrics_dict(r.metrics), **_diagnostics_dict(r.diagnostics)}
 
 
 # ------------------------------------------------------------------------------ output

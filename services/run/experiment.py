@@ -69,7 +69,7 @@ def run_experiment(grid: Grid, address: str | None = None, cpus_per_trial: float
                    poll_s: float = 2.0) -> dict[str, str]:
     """Runs every trial that is not done; returns {trial name: done | interrupted | failed: …}.
     ``on_update(trials, states)`` is called every ``poll_s`` while trials run."""
-    from services.launcher import start_ray
+    from services.run.launch import start_ray
     if not cpus_per_trial > 0 or gpus_per_trial < 0:
         raise ConfigError(f"--cpus-per-trial: expected > 0, got {cpus_per_trial}")
     todo = pending_trials(grid)

@@ -15,7 +15,7 @@ def cmd_experiment_run(args) -> int:
     from sagmcs.cli.common import console, stop_on_signals
     from sagmcs.cli.experiment_commands import _status_table, status_rows
     from sagmcs.experiment import Grid
-    from services.experiment import run_experiment
+    from services.run.experiment import run_experiment
 
     out = args.out or f"runs/{args.study}-{args.preset}"
     grid = Grid.create(out, args.study, args.preset, args.seeds, tuple(args.set or ()))

@@ -13,12 +13,10 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Protocol, runtime_checkable
 
-from services.api import evaluator_pb2 as pb
+from services.api.convert import COUNTER_NAMES
 
 log = logging.getLogger(__name__)
 
-#: Counter fields of the status, straight from the proto.
-COUNTER_NAMES = tuple(f.name for f in pb.Counters.DESCRIPTOR.fields)
 
 
 #: The component name of the process serving the gRPC API (``query status``'s first row).
@@ -183,7 +181,7 @@ class RunDirSource:
 
     def evaluate(self, episodes: int, seed: int | None, dropout: float | None) -> dict[str, Any]:
         from sagmcs.env.metrics import summarize
-        from sagmcs.train.serial import evaluate_network
+        from sagmcs.train.builder import evaluate_network
 
         cfg, payload = self._load_checkpoint()
         live = self._weights() if self._weights is not None else None

@@ -69,8 +69,9 @@ def bench_system(cfg, seconds: float, actor_counts=(1, 2), repeats: int = 1,
     too. Each Ray run's ``speedup_vs_serial`` is against its round's serial run; ``on_run`` gets
     each run's row as it ends."""
     from sagmcs.bench import machine_info
-    from sagmcs.train.serial import train_serial, with_episodes
-    from services.launcher import start_ray, train_distributed
+    from sagmcs.config import with_episodes
+    from sagmcs.train.serial import train_serial
+    from services.run.launch import start_ray, train_distributed
 
     T = cfg.env.episode_length
     spi = cfg.replay.samples_per_insert

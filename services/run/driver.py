@@ -17,7 +17,7 @@ import ray
 
 from sagmcs.seeds import episode_seed
 from sagmcs.train.loop import TrainingLoop, TrainResult
-from services.supervision import (ACTOR_ERRORS, Component, TaskFailed, stop_after_failure)
+from services.run.supervision import (ACTOR_ERRORS, Component, TaskFailed, stop_after_failure)
 
 #: Seconds between replay-shard size polls.
 STATS_EVERY_S = 1.0

@@ -1,8 +1,8 @@
-"""The driver of distributed training (DESIGN §4.1, §4.5): starts a local Ray cluster (loopback,
+"""Launching distributed training (DESIGN §4.1, §4.5): starts a local Ray cluster (loopback,
 capped object store) or joins one, builds replay shards, the weights store, the learner, the
-rollout actors and the evaluator from one config, drives the loop, supervises (restarts what dies,
-counts restarts), evaluates every ``eval.interval_updates`` updates, writes the run directory like
-the serial trainer and a final checkpoint on exit and on Ctrl-C.
+rollout actors and the evaluator from one config, serves the metrics and the gRPC API, and hands
+them to :class:`services.run.driver.Driver`, which drives the loop. The run directory is the serial
+trainer's; a final checkpoint is written on exit and on Ctrl-C.
 
     result = train_distributed(load_config("tiny"), "runs/tiny",
                                endpoints=Endpoints(metrics_port=9100, grpc_port=50051))
@@ -17,7 +17,6 @@ import os
 import signal
 import sys
 import threading
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -27,10 +26,9 @@ import ray
 from sagmcs.config import Config
 from sagmcs.train.loop import Counters, TrainingLoop
 from sagmcs.train.rundir import RunDir
-from sagmcs.train.serial import with_episodes
-from services.driver import DistributedResult, Driver, Service
-from services.placement import LEARNER_NICE, CorePlan, learner_threads, plan_cores
-from services.supervision import Component, TrainingFailed
+from services.run.driver import DistributedResult, Driver, Service
+from services.run.placement import LEARNER_NICE, CorePlan, learner_threads, plan_cores
+from services.run.supervision import Component, TrainingFailed
 
 #: Object store cap of a local cluster (DESIGN §4.6).
 OBJECT_STORE_BYTES = 1_000_000_000
@@ -98,7 +96,7 @@ class Endpoints:
     token: str | None = None
     """Bearer token the gRPC API requires."""
     tls: Any = None
-    """A :class:`services.grpc_server.TlsConfig` for the gRPC API."""
+    """A :class:`services.api.grpc_server.TlsConfig` for the gRPC API."""
 
 
 def train_distributed(cfg: Config, run_dir: str | Path, *, resume: bool = False,
@@ -132,7 +130,7 @@ def train_distributed(cfg: Config, run_dir: str | Path, *, resume: bool = False,
                 counters = Counters(**{k: int(stored.get(k, 0)) for k in vars(counters)})
             loop = TrainingLoop(cfg, run, counters, on_progress, duration, tensorboard)
             driving = True
-            driver = Driver(cfg, run, service, loop, max(1, round(cfg.updates_per_episode)),
+            driver = Driver(cfg, run, service, loop, updates_per_call(cfg),
                             exporter, lambda: ports)
             return driver.run()
     except BaseException:
@@ -170,19 +168,31 @@ def _check_arguments(cfg: Config, duration: float | None, endpoints: Endpoints) 
             raise ValueError(f"{name}: expected a port in [0, 65535], got {value}")
 
 
+def updates_per_call(cfg: Config) -> int:
+    """Updates the driver asks of the learner per ``train`` call: one stored episode's worth."""
+    return max(1, round(cfg.updates_per_episode))
+
+
+def publish_every(cfg: Config) -> int:
+    """Updates between the learner's weight publications: one stored episode's worth too, so the
+    actors act on weights at most about an episode behind."""
+    return max(1, round(cfg.updates_per_episode))
+
+
 def build_service(cfg: Config, run: RunDir, resume: bool, plan: CorePlan | None = None) -> Service:
     """The weights store, ``services.num_shards`` replay shards, the learner,
     ``services.num_actors`` rollout actors and the evaluator, each a supervised
     :class:`Component` pinned to its cores of ``plan`` (None: not pinned); waits until every one
     answers."""
-    from sagmcs.models import build_model
-    from services.evaluator import EvaluatorActor
-    from services.learner import LearnerActor, batches_per_call
-    from services.replay_shard import ReplayShard, shard_capacity
-    from services.rollout import RolloutActor, WeightsStore
+    from sagmcs.train.builder import Builder
+    from services.actors.evaluator import EvaluatorActor
+    from services.actors.learner import LearnerActor, batches_per_call
+    from services.actors.replay_shard import ReplayShard, shard_capacity
+    from services.actors.rollout import RolloutActor
+    from services.actors.weights import WeightsStore
 
     ln, S = cfg.learning, cfg.services.num_shards
-    hidden = getattr(build_model(cfg.model, cfg.env), "hidden_size", 0)
+    hidden = Builder(cfg).recurrent_size
     capacity = shard_capacity(cfg, S, hidden)
     spi = cfg.replay.samples_per_insert
     per_call = -(-ln.batch_size * batches_per_call(cfg) // S)      # rows a shard renders per call
@@ -199,7 +209,7 @@ def build_service(cfg: Config, run: RunDir, resume: bool, plan: CorePlan | None 
     floor = [0]          # the highest weights version seen, for a re-created learner
     learner = Component("learner", lambda: LearnerActor.options(num_gpus=gpus).remote(
         cfg, str(run.path), store, [s.handle for s in shards],
-        max(1, round(cfg.updates_per_episode)),
+        publish_every(cfg),
         resume or run.latest_checkpoint() is not None,     # a re-created learner resumes
         version_floor=floor[0], threads=threads, helper_cpus=others,
         shard_targets=cfg.services.shard_targets and gpus == 0), mine,
@@ -243,7 +253,7 @@ def _endpoints(service: Service, run: RunDir, endpoints: Endpoints, default_host
                                      endpoints.grpc_port)
     try:
         if metrics_port is not None:
-            from services.metrics import MetricsExporter
+            from services.api.metrics import MetricsExporter
             exporter = MetricsExporter(shards=len(service.shards))
             try:
                 exporter.port = ports["metrics_port"] = exporter.start_http(host, metrics_port)
@@ -253,9 +263,9 @@ def _endpoints(service: Service, run: RunDir, endpoints: Endpoints, default_host
             print(f"Prometheus metrics on http://{host}:{ports['metrics_port']}/metrics",
                   file=sys.stderr)
         if grpc_port is not None:
-            from services.grpc_server import serve
-            from services.run_source import RunDirSource
-            from services.rollout import fetch_weights
+            from services.api.grpc_server import serve
+            from services.api.run_source import RunDirSource
+            from services.actors.weights import fetch_weights
             source = RunDirSource(run.path, components=lambda: [
                 {"name": c.name, "state": c.state, "pid": c.pid or 0, "restarts": c.restarts}
                 for c in service.components()],
@@ -271,107 +281,5 @@ def _endpoints(service: Service, run: RunDir, endpoints: Endpoints, default_host
             server.stop(1.0)
 
 
-# ------------------------------------------------------------------------------------ CLI
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m services.launcher …`` = ``sagmcs train …`` (distributed unless --serial)."""
-    from services.cli import main as cli_main
-    return cli_main(["train", *(sys.argv[1:] if argv is None else argv)])
-
-
-#: At and below this many CPUs the learner cannot have a core of its own (services.pin_cores), and
-#: the serial trainer outran the service in every `bench system` run that shared the cores
-#: (0.59–0.85× on 2 cores unpinned, docs/benchmarks.md): the learner is the bottleneck.
-FEW_CORES = 1
-
-
-def few_cores_note(address: str | None, cpus: int | None) -> str | None:
-    """A one-line hint for a local cluster on a machine where ``--serial`` trains faster."""
-    if address is not None or cpus is None or cpus > FEW_CORES:
-        return None
-    return (f"sagmcs train: note: on {cpus} CPU{'s' if cpus > 1 else ''} the serial trainer "
-            "(--serial) runs more env steps/s than the distributed service (docs/benchmarks.md)")
-
-
-def run_from_args(args) -> int:
-    """``sagmcs train`` (without --serial) with parsed arguments: the progress bar, the run and
-    the final table; bad input is one line and exit 2."""
-    from sagmcs.cli.common import UsageError, config_from_args, stop_on_signals
-    from sagmcs.cli.train_commands import report_training
-    from sagmcs.config import ConfigError
-    from sagmcs.learning.learner import check_precision
-    from services.flags import CONFIG_PORT
-    from services.grpc_server import security_from_args
-
-    run_dir = None
-    try:
-        for flag in ("envs_per_actor", "num_actors", "num_shards"):
-            if getattr(args, flag) is not None:
-                args.set = (args.set or []) + [f"services.{flag}={getattr(args, flag)}"]
-        if getattr(args, "threads", None):
-            args.set = (args.set or []) + [f"services.learner_threads={args.threads}"]
-        cfg = with_episodes(config_from_args(args), args.episodes)
-        check_precision(cfg)
-        host = args.host or cfg.services.bind_host
-        metrics_port = cfg.services.metrics_port if args.metrics_port == CONFIG_PORT else args.metrics_port
-        grpc_port = cfg.services.grpc_port if args.grpc_port == CONFIG_PORT else args.grpc_port
-        token, tls = security_from_args(args, host if grpc_port is not None
-                                        else "127.0.0.1")     # no API served: nothing to guard
-        run_dir = Path(args.run_dir or f"runs/{cfg.preset}-{time.strftime('%Y%m%d-%H%M%S')}")
-        total = None if args.duration is not None else cfg.learning.episodes
-        note = few_cores_note(args.address, os.cpu_count())
-        with _progress_bar(total, args.json, note) as (progress, on_progress):
-            try:
-                with stop_on_signals() as stopped:
-                    result = train_distributed(
-                        cfg, run_dir, resume=args.resume, duration=args.duration,
-                        address=args.address, on_progress=on_progress,
-                        endpoints=Endpoints(metrics_port, grpc_port, host, token, tls),
-                        tensorboard=args.tensorboard)
-            except BaseException:
-                if not progress.tasks[0].completed:
-                    progress.live.transient = True   # failed at start-up: the error line, no bar
-                raise
-    except (UsageError, ConfigError, ValueError, OSError) as exc:
-        print(f"sagmcs train: error: {exc}", file=sys.stderr)
-        return 2
-    except TrainingFailed as exc:
-        kept = run_dir is not None and (run_dir / "config.json").exists()
-        where = f"; run directory {run_dir}" if kept else ""
-        print(f"sagmcs train: error: {exc}{where}", file=sys.stderr)
-        return 1
-    code = report_training(cfg, result, run_dir, args.json,
-                           extra={"restarts": result.restarts, "components": result.components},
-                           footer=f"  (restarts: {result.restarts['total']})")
-    return 128 + stopped["signal"] if result.interrupted and stopped["signal"] else code
-
-
-@contextlib.contextmanager
-def _progress_bar(total: int | None, disabled: bool, note: str | None = None):
-    """The training bar on stderr; ``note`` is printed above it once training has started."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-    from sagmcs.cli.common import TrainingStatus, console
-    status = TrainingStatus()
-    columns = (TextColumn("[bold]train[/]"), BarColumn(),
-               TextColumn("{task.completed}/{task.total} ep" if total else "{task.completed} ep"),
-               TextColumn("{task.fields[status]}"), TimeElapsedColumn())
-    with Progress(*columns, console=console(stderr=True), disable=disabled) as progress:
-        task = progress.add_task("train", total=total, status="starting Ray")
-
-        def on_progress(row):
-            nonlocal note
-            if note is not None:
-                progress.console.print(note, markup=False, highlight=False, soft_wrap=True)
-                note = None
-            progress.update(task, completed=row["episode"], status=status(row))
-
-        yield progress, on_progress
-
-
-__all__ = ["train_distributed", "DistributedResult", "TrainingFailed", "start_ray", "main",
-           "run_from_args", "build_service", "learner_gpus"]
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+__all__ = ["train_distributed", "DistributedResult", "TrainingFailed", "start_ray", "Endpoints",
+           "build_service", "restore_replay", "learner_gpus"]

@@ -10,9 +10,9 @@ import ray
 
 from sagmcs.env.metrics import summarize
 from sagmcs.train.checkpoint import save_policy
-from sagmcs.train.serial import evaluate_network
-from services.faults import FaultPoint
-from services.rollout import fetch_weights
+from sagmcs.train.builder import evaluate_network
+from services.actors.faults import FaultPoint
+from services.actors.weights import fetch_weights
 
 
 @ray.remote(num_cpus=0.25, max_restarts=3, max_task_retries=0)

@@ -27,71 +27,28 @@ import time
 from concurrent import futures
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Callable, Iterator
 
 import grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 
-from services.api import evaluator_pb2 as pb
-from services.api import evaluator_pb2_grpc as pb_grpc
+from services.api.v1 import evaluator_pb2 as pb
+from services.api.v1 import evaluator_pb2_grpc as pb_grpc
 
 log = logging.getLogger(__name__)
-from services.flags import add_security_args  # noqa: F401  (re-exported)
-from services.run_source import COUNTER_NAMES, EvaluationSource, NotReady, RunDirSource  # noqa: F401
+from services.api.convert import (DIAGNOSTIC_NAMES, METRIC_NAMES,  # noqa: F401
+                                  diagnostics_to_proto, evaluation_to_proto, metrics_to_proto,
+                                  status_to_proto)
+from services.api.run_source import EvaluationSource, NotReady, RunDirSource  # noqa: F401
 
 #: Full name of the query service, as reflection and the health service know it.
 SERVICE_NAME = pb.DESCRIPTOR.services_by_name["Evaluator"].full_name
-#: Metric names of an evaluation, in Table 1's order (the fields of ``sagmcs.v1.Metrics``).
-METRIC_NAMES = tuple(f.name for f in pb.Metrics.DESCRIPTOR.fields)
-#: Behaviour diagnostics of an evaluation (the fields of ``sagmcs.v1.Diagnostics``, the names of
-#: ``sagmcs.env.metrics.DIAGNOSTIC_NAMES``).
-DIAGNOSTIC_NAMES = tuple(f.name for f in pb.Diagnostics.DESCRIPTOR.fields)
 #: Methods a bearer token does not guard (liveness probes must work without it).
 UNGUARDED_PREFIXES = ("/grpc.health.v1.Health/",)
 #: Most evaluations one ListEvaluations answer holds.
 MAX_LIST = 10_000
 
-
-
-def _metric(record: dict[str, Any], name: str) -> pb.Metric:
-    value = record.get(name)
-    if value is None and isinstance(record.get("metrics"), dict):
-        value = record["metrics"].get(name)
-    if isinstance(value, dict):
-        return pb.Metric(mean=float(value.get("mean", 0.0)), std=float(value.get("std", 0.0)))
-    if isinstance(value, (int, float)):
-        return pb.Metric(mean=float(value), std=0.0)
-    return pb.Metric()
-
-
-def metrics_to_proto(record: dict[str, Any]) -> pb.Metrics:
-    return pb.Metrics(**{name: _metric(record, name) for name in METRIC_NAMES})
-
-
-def diagnostics_to_proto(record: dict[str, Any]) -> pb.Diagnostics:
-    """The diagnostics of an evaluation record; a key the record lacks (an older record) gives an
-    empty Metric."""
-    return pb.Diagnostics(**{name: _metric(record, name) for name in DIAGNOSTIC_NAMES})
-
-
-def evaluation_to_proto(record: dict[str, Any], index: int) -> pb.Evaluation:
-    return pb.Evaluation(index=index, step=int(record.get("step", 0)),
-                         episode=int(record.get("episode", 0)), updates=int(record.get("updates", 0)),
-                         weights_version=int(record.get("weights_version", 0)),
-                         time=float(record.get("time", 0.0)), metrics=metrics_to_proto(record),
-                         diagnostics=diagnostics_to_proto(record))
-
-
-def status_to_proto(status: dict[str, Any]) -> pb.GetStatusResponse:
-    counters = status.get("counters", {})
-    components = [pb.Component(name=str(c.get("name", "")), state=str(c.get("state", "")),
-                               pid=int(c.get("pid") or 0), restarts=int(c.get("restarts") or 0))
-                  for c in status.get("components", [])]
-    return pb.GetStatusResponse(
-        counters=pb.Counters(**{k: int(counters.get(k, 0) or 0) for k in COUNTER_NAMES}),
-        components=components, run_dir=str(status.get("run_dir", "") or ""),
-        config_hash=str(status.get("config_hash", "") or ""), time=time.time())
 
 
 # ------------------------------------------------------------------------------ servicer
@@ -316,28 +273,7 @@ class TlsConfig:
                                            require_client_auth=ca is not None)
 
 
-def security_from_args(args, host: str) -> tuple[str | None, TlsConfig | None]:
-    """(token, TLS config or None) from :func:`add_security_args`' flags for an API bound on
-    ``host``; ValueError with one line for a half-given pair, an empty token, a file that cannot be
-    read, or a non-loopback ``host`` without a token (unless --insecure)."""
-    if args.token is not None and not args.token.strip():
-        raise ValueError("--token: must not be empty")
-    if not _is_loopback(host) and args.token is None and not args.insecure:
-        raise ValueError(f"the gRPC API would listen on {host} without a bearer token: give "
-                         f"--token (or $SAGMCS_TOKEN), or --insecure to allow it")
-    if (args.tls_cert is None) != (args.tls_key is None):
-        raise ValueError("--tls-cert and --tls-key: give both or neither")
-    if args.tls_cert is None:
-        return args.token, None
-    for flag, path in (("--tls-cert", args.tls_cert), ("--tls-key", args.tls_key)):
-        try:
-            Path(path).read_bytes()
-        except OSError as exc:
-            raise ValueError(f"{flag}: cannot read {path} ({exc.strerror or exc})") from None
-    return args.token, TlsConfig(args.tls_cert, args.tls_key)
-
-
-def _is_loopback(host: str) -> bool:
+def is_loopback(host: str) -> bool:
     if host == "localhost":
         return True
     try:
@@ -383,7 +319,7 @@ def serve(source: EvaluationSource, host: str = "127.0.0.1", port: int = 0,
     if not bound:
         server.stop(None)
         raise OSError(f"gRPC: cannot bind {address}")
-    if not _is_loopback(host) and (token is None or tls is None):
+    if not is_loopback(host) and (token is None or tls is None):
         log.warning("gRPC query API exposed on %s without %s", address,
                     " and ".join(x for x, v in (("TLS", tls), ("a bearer token", token)) if v is None))
     server.start()
@@ -393,4 +329,5 @@ def serve(source: EvaluationSource, host: str = "127.0.0.1", port: int = 0,
 
 
 __all__ = ["EvaluationSource", "RunDirSource", "EvaluatorServicer", "BearerTokenInterceptor",
-           "TlsConfig", "NotReady", "serve", "add_security_args", "security_from_args", "SERVICE_NAME", "METRIC_NAMES", "DIAGNOSTIC_NAMES"]
+           "TlsConfig", "NotReady", "serve", "is_loopback", "SERVICE_NAME", "METRIC_NAMES",
+           "DIAGNOSTIC_NAMES"]

@@ -2,7 +2,7 @@
 replay shards in parallel (one call per shard, the rows split across them), ``services.sample_batches``
 batches per call (one large transfer, trained on in turn), prefetches the next such chunk while it
 trains, publishes weights every K updates (one ``ray.put`` per version, the ref handed to the
-:class:`~services.rollout.WeightsStore` without waiting for its answer), and writes checkpoints in the serial trainer's format
+:class:`~services.actors.weights.WeightsStore` without waiting for its answer), and writes checkpoints in the serial trainer's format
 (``sagmcs.train.checkpoint``), counters included.
 
 The weights version is the number of updates the weights have seen, as in the serial trainer.
@@ -20,16 +20,16 @@ from typing import Any
 import numpy as np
 import ray
 
-from sagmcs.learning.learner import make_learner
 from sagmcs.learning.targets import given_target_values, strip_target_values
 from sagmcs.replay import deal_batches, full_obs_bytes_per_step
 from sagmcs.train import checkpoint as ckpt
-from services.faults import FaultPoint
+from sagmcs.train.builder import Builder
+from services.actors.faults import FaultPoint
 
 #: Seconds a shard that failed to answer (empty, rate limited, dead) is left out of the split.
 SKIP_SECONDS = 1.0
 #: The most bytes of rendered observations one chunk of batches may hold (it is a transfer through
-#: the object store, which ``services.launcher`` caps at 1 GB on a local cluster).
+#: the object store, which ``services.run.launch`` caps at 1 GB on a local cluster).
 CHUNK_BYTES = 64 * 1024 ** 2
 
 
@@ -95,7 +95,7 @@ class LearnerActor:
         ln = cfg.learning
         torch.manual_seed(ln.seed)
         self.rng = np.random.default_rng(ln.seed)
-        self.learner = make_learner(cfg)
+        self.learner = Builder(cfg).make_learner()
         self.counters: dict[str, int] = {}
         latest = ckpt.latest_checkpoint(run_dir) if resume else None
         if latest is not None:

@@ -5,8 +5,13 @@ from __future__ import annotations
 
 import argparse
 import os
+from typing import TYPE_CHECKING
+from pathlib import Path
 
 from sagmcs.cli.common import port, positive_float, positive_int
+
+if TYPE_CHECKING:
+    from services.api.grpc_server import TlsConfig
 
 
 def add_security_args(parser) -> None:
@@ -62,4 +67,27 @@ def add_serve_args(p: argparse.ArgumentParser) -> None:
                    help="seconds between metric updates")
 
 
-__all__ = ["CONFIG_PORT", "add_security_args", "add_distributed_train_args", "add_serve_args", "DISTRIBUTED_ONLY"]
+def security_from_args(args, host: str) -> tuple[str | None, TlsConfig | None]:
+    """(token, TLS config or None) from :func:`add_security_args`' flags for an API bound on
+    ``host``; ValueError with one line for a half-given pair, an empty token, a file that cannot be
+    read, or a non-loopback ``host`` without a token (unless --insecure)."""
+    from services.api.grpc_server import TlsConfig, is_loopback
+    if args.token is not None and not args.token.strip():
+        raise ValueError("--token: must not be empty")
+    if not is_loopback(host) and args.token is None and not args.insecure:
+        raise ValueError(f"the gRPC API would listen on {host} without a bearer token: give "
+                         f"--token (or $SAGMCS_TOKEN), or --insecure to allow it")
+    if (args.tls_cert is None) != (args.tls_key is None):
+        raise ValueError("--tls-cert and --tls-key: give both or neither")
+    if args.tls_cert is None:
+        return args.token, None
+    for flag, path in (("--tls-cert", args.tls_cert), ("--tls-key", args.tls_key)):
+        try:
+            Path(path).read_bytes()
+        except OSError as exc:
+            raise ValueError(f"{flag}: cannot read {path} ({exc.strerror or exc})") from None
+    return args.token, TlsConfig(args.tls_cert, args.tls_key)
+
+
+__all__ = ["CONFIG_PORT", "add_security_args", "add_distributed_train_args", "add_serve_args", "DISTRIBUTED_ONLY",
+           "security_from_args"]

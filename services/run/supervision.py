@@ -9,7 +9,7 @@ from typing import Any, Callable
 import ray
 
 from sagmcs.train.loop import Counters
-from services.placement import pin, renice
+from services.run.placement import pin, renice
 
 #: Errors that mean "the actor died" (or is restarting) for a call.
 ACTOR_ERRORS = (ray.exceptions.RayActorError,)

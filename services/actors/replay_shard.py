@@ -23,7 +23,7 @@ import numpy as np
 import ray
 
 from sagmcs.replay import CompactReplay, RateLimiter
-from services.faults import FaultPoint
+from services.actors.faults import FaultPoint
 
 #: The shard process's GIL switch interval (Python's default: 5 ms).
 GIL_SWITCH_S = 0.0002

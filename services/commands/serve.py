@@ -12,10 +12,11 @@ import signal
 import sys
 import threading
 
-from services.flags import add_serve_args
-from services.grpc_server import security_from_args, serve
-from services.run_source import RunDirSource
-from services.metrics import MetricsExporter
+from services.commands.flags import add_serve_args
+from services.api.grpc_server import serve
+from services.commands.flags import security_from_args
+from services.api.run_source import RunDirSource
+from services.api.metrics import MetricsExporter
 
 
 def refresh_metrics(exporter: MetricsExporter, source: RunDirSource) -> None:

@@ -3,7 +3,7 @@
 import grpc
 import warnings
 
-from services.api import evaluator_pb2 as sagmcs_dot_v1_dot_evaluator__pb2
+from services.api.v1 import evaluator_pb2 as sagmcs_dot_v1_dot_evaluator__pb2
 
 GRPC_GENERATED_VERSION = '1.86.0'
 GRPC_VERSION = grpc.__version__

@@ -1,0 +1,102 @@
+"""``sagmcs bench env|inference|learner|replay``: the simulator layer's benchmarks (the code in
+``sagmcs.bench``), a table or ``--json``; every report names the machine and the commit."""
+
+from __future__ import annotations
+
+import json
+
+from sagmcs.cli.common import (add_config_args, config_from_args, console, int_list,
+                               positive_float, positive_int, print_rows)
+
+
+def cmd_bench_env(args) -> int:
+    from sagmcs.bench import bench_env, machine_info, pin_to_one_core
+
+    cfg = config_from_args(args)
+    cpu = pin_to_one_core()
+    runs = [bench_env(cfg, e, episodes=args.episodes) for e in args.num_envs]
+    best = max(runs, key=lambda r: r["env_steps_per_s"])
+    report = {"preset": cfg.preset, "pinned_cpu": cpu, **machine_info(),
+              "env_steps_per_s": best["env_steps_per_s"],
+              "agent_steps_per_s": best["agent_steps_per_s"], "num_envs": best["num_envs"],
+              "runs": runs}
+    if args.json:
+        print(json.dumps(report))
+        return 0
+    print_rows(f"env benchmark, preset {cfg.preset}, one core ({report['cpu']}, "
+               f"commit {report['commit']})",
+               ("num envs", "env steps/s", "agent steps/s", "seconds"),
+               ((str(r["num_envs"]), f"{r['env_steps_per_s']:,.0f}",
+                 f"{r['agent_steps_per_s']:,.0f}", f"{r['seconds']:.2f}") for r in runs))
+    return 0
+
+
+def _print_report(title: str, report: dict, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(report))
+        return
+    from rich.table import Table
+    table = Table(title=title)
+    table.add_column("measure")
+    table.add_column("value", justify="right")
+    for key, value in report.items():
+        table.add_row(key, f"{value:,.2f}" if isinstance(value, float) else str(value))
+    console().print(table)
+
+
+def cmd_bench_inference(args) -> int:
+    from sagmcs.bench import bench_inference, machine_info
+    cfg = config_from_args(args)
+    report = {"preset": cfg.preset, "model": cfg.model.kind, **machine_info(),
+              **bench_inference(cfg, args.num_envs)}
+    _print_report(f"inference benchmark, preset {cfg.preset}", report, args.json)
+    return 0
+
+
+def cmd_bench_learner(args) -> int:
+    from sagmcs.bench import bench_learner, machine_info
+    if args.device is not None:
+        args.set = (args.set or []) + [f"learning.device={args.device}"]
+    cfg = config_from_args(args)
+    report = {"preset": cfg.preset, "model": cfg.model.kind, **machine_info(),
+              **bench_learner(cfg, seconds=args.seconds)}
+    _print_report(f"learner benchmark, preset {cfg.preset}", report, args.json)
+    return 0
+
+
+def cmd_bench_replay(args) -> int:
+    from sagmcs.bench import machine_info
+    from sagmcs.models import recurrent_size
+    from sagmcs.bench.replay import bench_replay
+    cfg = config_from_args(args)
+    hidden = recurrent_size(cfg.model)
+    report = {"preset": cfg.preset, **machine_info(),
+              **bench_replay(cfg, hidden, cfg.learning.batch_size)}
+    _print_report(f"replay benchmark, preset {cfg.preset}", report, args.json)
+    return 0
+
+
+def add_parsers(bench) -> None:
+    """The simulator layer's benchmarks under ``sagmcs bench`` (the service adds ``system`` and
+    ``soak``)."""
+    p = bench.add_parser("env", help="env steps/s with all observations, on one core")
+    add_config_args(p)
+    p.add_argument("--num-envs", type=int_list, default=[64], help="E, or a list like 16,64,256")
+    p.add_argument("--episodes", type=positive_int, default=3, help="timed episodes per E")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_bench_env)
+    for name, func, helptext in (
+            ("inference", cmd_bench_inference, "agent-forwards/s, fp32 and bf16"),
+            ("learner", cmd_bench_learner, "updates/s and GFLOP/s against the matmul peak"),
+            ("replay", cmd_bench_replay, "bytes per stored step, inserts/s, batch latency")):
+        p = bench.add_parser(name, help=helptext)
+        add_config_args(p)
+        if name == "inference":
+            p.add_argument("--num-envs", type=positive_int, default=64)
+        if name == "learner":
+            p.add_argument("--seconds", type=positive_float, default=3.0,
+                           help="timed seconds per precision")
+            p.add_argument("--device", choices=["auto", "cpu", "cuda"],
+                           help="learning.device (default: the config's, auto)")
+        p.add_argument("--json", action="store_true")
+        p.set_defaults(func=func)
