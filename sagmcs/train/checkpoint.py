@@ -7,6 +7,7 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from sagmcs.config import Config, ConfigError, config_from_dict, load_config
@@ -39,6 +40,28 @@ def save_checkpoint(path: str | Path, cfg: Config, learner_state: dict[str, Any]
         payload["replay"] = replay
     atomic_write(path, lambda f: torch.save(payload, f))
     return path
+
+
+def save_training_state(path: str | Path, cfg: Config, learner, counters: dict[str, int],
+                        rng: np.random.Generator, more_rng: dict[str, Any] | None = None,
+                        **extra) -> Path:
+    """:func:`save_checkpoint` of a learner's training state: its ``state_dict``, the counters,
+    its sampling RNG (``numpy``) and torch's RNG, and ``more_rng`` (the serial trainer's acting
+    RNG); ``extra``: ``replay_ratio``, ``replay``. The serial trainer and the learner actor both
+    write through here, and read back through :func:`restore_training_state`."""
+    streams = {"numpy": rng.bit_generator.state, **(more_rng or {}),
+               "torch": torch.get_rng_state()}
+    return save_checkpoint(path, cfg, learner.state_dict(), counters, streams, **extra)
+
+
+def restore_training_state(payload: dict[str, Any], learner,
+                           rng: np.random.Generator) -> dict[str, int]:
+    """Loads what :func:`save_training_state` wrote into ``learner``, ``rng`` and torch's RNG;
+    returns the counters (the payload's other RNG streams are the caller's)."""
+    learner.load_state_dict(payload["learner"])
+    rng.bit_generator.state = payload["rng"]["numpy"]
+    torch.set_rng_state(payload["rng"]["torch"])
+    return dict(payload["counters"])
 
 
 def load_checkpoint(path: str | Path, expect: Config | None = None) -> tuple[Config, dict[str, Any]]:

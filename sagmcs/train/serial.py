@@ -147,16 +147,15 @@ class SerialParts:
     def save(self, name: str = "latest.pt") -> None:
         """latest.pt at a boundary between acting batches: learner, counters, RNG streams,
         replay ratio and (``learning.checkpoint_replay``) the replays' contents."""
-        rng = {"numpy": self.rng.bit_generator.state, "actor": self.actor.rng.bit_generator.state,
-               "torch": torch.get_rng_state()}
         replay = None
         if self.cfg.learning.checkpoint_replay:
             replay = {"replay": self.replay.state_dict()}
             if self.demo.enabled:
                 replay["demo"] = self.demo.replay.state_dict()
-        ckpt.save_checkpoint(self.run.checkpoints / name, self.cfg, self.learner.state_dict(),
-                             vars(self.counters), rng, replay_ratio=self.ratio.state_dict(),
-                             replay=replay)
+        ckpt.save_training_state(self.run.checkpoints / name, self.cfg, self.learner,
+                                 vars(self.counters), self.rng,
+                                 {"actor": self.actor.rng.bit_generator.state},
+                                 replay_ratio=self.ratio.state_dict(), replay=replay)
 
     def save_best(self, record: dict[str, Any]) -> None:
         """best.pt: a weights-only policy of the evaluated weights, as a distributed run's."""
@@ -172,12 +171,9 @@ def _restore(cfg: Config, run: RunDir, parts: SerialParts) -> Counters:
     an empty one and says so in one line."""
     path = run.latest_checkpoint()
     _, payload = ckpt.load_checkpoint(path, expect=cfg)
-    parts.learner.load_state_dict(payload["learner"])
-    counters = Counters(**payload["counters"])
-    parts.rng.bit_generator.state = payload["rng"]["numpy"]
+    counters = Counters(**ckpt.restore_training_state(payload, parts.learner, parts.rng))
     if "actor" in payload["rng"]:       # a distributed run's checkpoint has no serial actor
         parts.actor.rng.bit_generator.state = payload["rng"]["actor"]
-    torch.set_rng_state(payload["rng"]["torch"])
     parts.ratio.load_state_dict(payload.get("replay_ratio") or {
         "inserted": counters.env_steps, "sampled": counters.updates * cfg.learning.batch_size})
     replay = payload.get("replay") or {}

@@ -14,6 +14,7 @@ import os
 import sys
 import time
 from collections import deque
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +32,29 @@ SKIP_SECONDS = 1.0
 #: The most bytes of rendered observations one chunk of batches may hold (it is a transfer through
 #: the object store, which ``services.run.launch`` caps at 1 GB on a local cluster).
 CHUNK_BYTES = 64 * 1024 ** 2
+
+
+@dataclass(frozen=True)
+class LearnerTimings:
+    """Where the learner's time went, totals since it started: sent with every ``train`` answer,
+    carried by the driver into ``training.jsonl`` rows (as ``learner_<field>``), the metrics
+    exporter and ``sagmcs bench system``."""
+
+    wait_s: float = 0.0
+    """Seconds waiting for replay batches."""
+    update_s: float = 0.0
+    """Seconds in gradient updates."""
+    update_cpu_s: float = 0.0
+    """Of those, the seconds the learner's thread ran (the rest: other threads or processes had
+    its core)."""
+    targets_from_shards: int = 0
+    """Updates whose target values came from the replay shards."""
+    targets_ahead: int = 0
+    """Updates whose target values the prefetch thread computed during the update before."""
+
+    def row(self) -> dict[str, float]:
+        """The fields as a training row's ``learner_*`` keys."""
+        return {f"learner_{k}": v for k, v in asdict(self).items()}
 
 
 def batches_per_call(cfg) -> int:
@@ -100,10 +124,7 @@ class LearnerActor:
         latest = ckpt.latest_checkpoint(run_dir) if resume else None
         if latest is not None:
             _, payload = ckpt.load_checkpoint(latest, expect=cfg)
-            self.learner.load_state_dict(payload["learner"])
-            self.counters = dict(payload["counters"])
-            self.rng.bit_generator.state = payload["rng"]["numpy"]
-            torch.set_rng_state(payload["rng"]["torch"])
+            self.counters = ckpt.restore_training_state(payload, self.learner, self.rng)
         # a learner re-created after a crash resumes the last checkpoint's weights, but its
         # counters continue from the highest version the run has seen: weights versions (which
         # stamp episodes and policy lags) never go backwards
@@ -292,10 +313,9 @@ class LearnerActor:
                 "weights_version": self.version, "stats": dict(self.stats),
                 "alpha": self.learner.temperature, "policy_lag": lags,
                 "sample_failures": self.sample_failures, "seconds": time.monotonic() - started,
-                "wait_seconds": self.wait_seconds, "update_seconds": self.update_seconds,
-                "update_cpu_seconds": self.update_cpu_seconds,
-                "targets_from_shards": self.from_shards,
-                "targets_ahead": self.targets.used if self.targets is not None else 0}
+                "timings": LearnerTimings(
+                    self.wait_seconds, self.update_seconds, self.update_cpu_seconds,
+                    self.from_shards, self.targets.used if self.targets is not None else 0)}
 
     def _given(self, batch: dict[str, Any]):
         """The batch's target values from the shards, if of the learner's current target."""
@@ -306,13 +326,11 @@ class LearnerActor:
     def checkpoint(self, counters: dict[str, int], name: str = "latest.pt") -> dict[str, int]:
         """Writes ``checkpoints/<name>``; returns the counters written (the learner's own updates
         and weights version with the driver's episodes, env steps and evaluations)."""
-        import torch
         self._settle(timeout=30)
         counters = {**counters, "updates": self.updates, "weights_version": self.version}
-        ckpt.save_checkpoint(self.checkpoints / name, self.cfg, self.learner.state_dict(),
-                             counters, {"numpy": self.rng.bit_generator.state,
-                                        "torch": torch.get_rng_state()},
-                             replay=self._shard_states() if name == "latest.pt" else None)
+        ckpt.save_training_state(self.checkpoints / name, self.cfg, self.learner, counters,
+                                 self.rng,
+                                 replay=self._shard_states() if name == "latest.pt" else None)
         return counters
 
     def _shard_states(self) -> dict[str, Any] | None:
@@ -327,4 +345,4 @@ class LearnerActor:
             return None
 
 
-__all__ = ["LearnerActor", "batches_per_call", "split"]
+__all__ = ["LearnerActor", "LearnerTimings", "batches_per_call", "split"]

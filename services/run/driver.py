@@ -17,6 +17,7 @@ import ray
 
 from sagmcs.seeds import episode_seed
 from sagmcs.train.loop import TrainingLoop, TrainResult
+from services.actors.learner import LearnerTimings
 from services.run.supervision import (ACTOR_ERRORS, Component, TaskFailed, stop_after_failure)
 
 #: Seconds between replay-shard size polls.
@@ -68,9 +69,7 @@ class Driver:
         self.next_batch = self.counters.episodes // cfg.services.envs_per_actor
         self.replay_size: dict[str, int] = {}
         self.lags: list[float] = []
-        self.learner_time = {"learner_wait_s": 0.0, "learner_update_s": 0.0,
-                             "learner_update_cpu_s": 0.0, "learner_targets_from_shards": 0,
-                             "learner_targets_ahead": 0}
+        self.learner_time = LearnerTimings()
         self.last_stats = time.monotonic()
 
     # ------------------------------------------------------------------ submitting work
@@ -161,26 +160,17 @@ class Driver:
              "components": [c.row() for c in self.service.components()]},
             before_report=export, actor=actor_index, replay_size=dict(self.replay_size),
             policy_lag_mean=sum(self.lags) / len(self.lags) if self.lags else None,
-            restarts=self.service.restarts(), **self.learner_time)
+            restarts=self.service.restarts(), **self.learner_time.row())
 
     def on_train(self, learner: Component, out: dict[str, Any]) -> None:
         self.loop.learned(out["updates"], max(out["weights_version"], 0), out["stats"], out["alpha"])
         self.service.version_floor[0] = self.counters.weights_version
         self.lags = (self.lags + list(out["policy_lag"]))[-256:]
-        self.learner_time = {"learner_wait_s": out["wait_seconds"],
-                             "learner_update_s": out["update_seconds"],
-                             # of which the learner's thread ran (the rest: other threads or
-                             # processes had its core)
-                             "learner_update_cpu_s": out["update_cpu_seconds"],
-                             # updates whose target values came from the replay shards
-                             "learner_targets_from_shards": out["targets_from_shards"],
-                             # updates whose target values the learner's prefetch thread
-                             # computed during the update before
-                             "learner_targets_ahead": out["targets_ahead"]}
+        self.learner_time = out["timings"]
         if self.exporter is not None:
             self.exporter.update_from_training({
                 "updates": self.counters.updates, "policy_lag": out["policy_lag"],
-                **self.learner_time, "weights_version": self.counters.weights_version,
+                **self.learner_time.row(), "weights_version": self.counters.weights_version,
                 "alpha": self.loop.alpha, **self.loop.stats})
         # after the last rollout the learner drains what the replay ratio still allows, as the
         # serial trainer does after its last batch

@@ -407,7 +407,7 @@ def test_the_shards_compute_the_target_values_the_learner_trains_on(cluster, tmp
         assert out["done"] == 8 and out["sample_failures"] == 0
         # with a target copy every 3 updates, the 4th update's batch (of the first chunk, made
         # with target 0) is of an older target than the learner's: it computes that one itself
-        assert least <= out["targets_from_shards"] <= most
+        assert least <= out["timings"].targets_from_shards <= most
         batch = ray.get(shard.sample.remote(4, 1.0))
         assert (batch["target_version"] == 8 // interval).all()
         assert batch["target_q"].shape[0] == 4 and np.isfinite(batch["target_q"]).all()
