@@ -20,6 +20,7 @@ from sagmcs.core import Learner
 from sagmcs.env.physics import NUM_ACTIONS
 from sagmcs.learning import losses
 from sagmcs.learning.allocator import keep_freed_memory
+from sagmcs.learning.group import average_gradient, data_parallel, group_size
 from sagmcs.models import build_model, obs_to_torch
 
 GRAD_CLIP = 10.0
@@ -161,6 +162,8 @@ class QLearner(Learner):
         self.device = learner_device(ln.device)
         self.precision = resolve_precision(ln.precision, self.device)
         self.model = build_model(cfg.model, cfg.env).to(self.device)
+        # in a learner group: gradients averaged over the ranks, rank 0's initial weights
+        self.online = data_parallel(self.model)
         self.target = copy.deepcopy(self.model).requires_grad_(False)
         self.optimizer = adam(self.model.parameters(), ln.lr)
         self.alpha = torch.nn.Parameter(torch.tensor(float(ln.alpha_init), device=self.device))
@@ -195,7 +198,7 @@ class QLearner(Learner):
         rewards = rewards * ln.reward_scale
 
         with _autocast(self.precision, self.device):
-            q, _ = self.model(inp, hidden)
+            q, _ = self.online(inp, hidden)
             if next_q is None:
                 with torch.no_grad():
                     next_q, _ = self.target(next_inp, next_hidden)
@@ -219,6 +222,7 @@ class QLearner(Learner):
         if self.soft:
             self.alpha_optimizer.zero_grad(set_to_none=True)
             losses.temperature_loss(self.alpha, mean_entropy, self.entropy_target).backward()
+            average_gradient(self.alpha)
             self.alpha_optimizer.step()
             losses.clamp_alpha_(self.alpha)
 
@@ -274,6 +278,10 @@ class MaacLearner(Learner):
     with a fixed entropy weight α = learning.alpha_init."""
 
     def __init__(self, cfg: Config):
+        if group_size() > 1:
+            raise ConfigError("services.num_learners: a learner group trains the Q learners "
+                              "(ms_sdrgn, dgn, dqn); MAAC's actor and critic are called apart, "
+                              "outside one data-parallel forward: use one learner")
         self.cfg = cfg
         ln = cfg.learning
         self.device = learner_device(ln.device)
