@@ -58,9 +58,32 @@ def cmd_bench_learner(args) -> int:
     if args.device is not None:
         args.set = (args.set or []) + [f"learning.device={args.device}"]
     cfg = config_from_args(args)
+    if args.learners:
+        return _bench_learner_group(cfg, args)
     report = {"preset": cfg.preset, "model": cfg.model.kind, **machine_info(),
               **bench_learner(cfg, seconds=args.seconds)}
     _print_report(f"learner benchmark, preset {cfg.preset}", report, args.json)
+    return 0
+
+
+def _bench_learner_group(cfg, args) -> int:
+    from sagmcs.bench import machine_info
+    from sagmcs.bench.group import bench_learner_group
+    report = {"preset": cfg.preset, "model": cfg.model.kind, "precision": cfg.learning.precision,
+              **machine_info(), **bench_learner_group(cfg, args.learners, seconds=args.seconds)}
+    if args.json:
+        print(json.dumps(report))
+        return 0
+
+    def opt(value, fmt):
+        return "–" if value is None else format(value, fmt)
+
+    print_rows(f"learner group benchmark, preset {cfg.preset}, batch {report['batch_size']}, one "
+               f"thread per learner ({report['cpu']}, commit {report['commit']})",
+               ("learners", "updates/s", "speed-up", "ms/update", "all-reduce MB", "all-reduce ms"),
+               ((str(r["learners"]), f"{r['updates_per_s']:.2f}", opt(r["speedup"], ".2f"),
+                 f"{r['ms_per_update']:.1f}", f"{r['allreduce_bytes'] / 1e6:.2f}",
+                 opt(r.get("allreduce_ms"), ".2f")) for r in report["runs"]))
     return 0
 
 
@@ -98,5 +121,8 @@ def add_parsers(bench) -> None:
                            help="timed seconds per precision")
             p.add_argument("--device", choices=["auto", "cpu", "cuda"],
                            help="learning.device (default: the config's, auto)")
+            p.add_argument("--learners", type=int_list, metavar="N,N,…",
+                           help="time a learner group of each size instead (one thread each, "
+                                "the same global batch split over them), e.g. 1,2")
         p.add_argument("--json", action="store_true")
         p.set_defaults(func=func)

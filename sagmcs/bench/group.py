@@ -1,0 +1,110 @@
+"""``sagmcs bench learner --learners 1,2,…``: a learner group alone (``sagmcs.learning.group``) on a
+pre-filled replay, N processes of one thread each pinned to a core of their own where there are
+enough, the same global batch split over them; updates/s of the group, and what one update's
+all-reduce costs (bytes, ms) so that a cluster network's cost can be read off."""
+
+from __future__ import annotations
+
+import os
+import socket
+import statistics
+import time
+from typing import Any
+
+import numpy as np
+
+from sagmcs.config import Config
+
+#: Timed all-reduces of one update's gradient bytes, for their median.
+ALLREDUCE_REPEATS = 20
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _rank(rank: int, world: int, port: int, cfg: Config, seconds: float, out) -> None:
+    import torch
+    import torch.distributed as dist
+
+    from sagmcs.bench import _sample_batch_source
+    from sagmcs.learning.group import (batch_share, gradient_bytes, group_agrees, join_group,
+                                       leave_group)
+    from sagmcs.learning.learner import make_learner
+    from sagmcs.models import recurrent_size
+    cores = sorted(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {cores[rank % len(cores)]})
+    torch.set_num_threads(1)
+    if world > 1:
+        join_group(rank, world, "127.0.0.1", port)
+    try:
+        learner = make_learner(cfg)
+        replay = _sample_batch_source(cfg, recurrent_size(cfg.model))
+        rng = np.random.default_rng(rank)
+        batches = [batch_share(replay.sample(cfg.learning.batch_size, rng), rank, world)
+                   for _ in range(8)]
+        for batch in batches[:2]:                                   # warm-up
+            learner.update(batch)
+        updates, started = 0, time.perf_counter()
+        while group_agrees(time.perf_counter() - started < seconds):
+            learner.update(batches[updates % len(batches)])
+            updates += 1
+        elapsed = time.perf_counter() - started
+        row: dict[str, Any] = {"learners": world, "updates": updates,
+                               "updates_per_s": updates / elapsed,
+                               "ms_per_update": 1e3 * elapsed / max(updates, 1),
+                               "rows_per_learner": cfg.learning.batch_size // world,
+                               "allreduce_bytes": gradient_bytes(learner.model)}
+        if world > 1:
+            flat = torch.zeros(row["allreduce_bytes"] // 4)
+            times = []
+            for _ in range(ALLREDUCE_REPEATS):
+                dist.barrier()
+                t = time.perf_counter()
+                dist.all_reduce(flat)
+                times.append(time.perf_counter() - t)
+            row["allreduce_ms"] = 1e3 * statistics.median(times)
+        if rank == 0:
+            out.put(row)
+    finally:
+        leave_group()
+
+
+def bench_learner_group(cfg: Config, learners: list[int], seconds: float = 3.0) -> dict[str, Any]:
+    """One row per group size: the group's updates/s at ``learning.batch_size`` rows an update
+    (split over its learners), its speed-up over one learner, and the all-reduce's bytes and
+    median ms (as measured alone, between updates)."""
+    import torch.multiprocessing as mp
+    ctx = mp.get_context("spawn")
+    runs = []
+    for n in learners:
+        if cfg.learning.batch_size % n:
+            raise ValueError(f"--learners: learning.batch_size {cfg.learning.batch_size} does not "
+                             f"split evenly over {n} learners")
+        out, port = ctx.Queue(), _free_port()
+        procs = [ctx.Process(target=_rank, args=(r, n, port, cfg, seconds, out)) for r in range(n)]
+        for p in procs:
+            p.start()
+        try:
+            row = out.get(timeout=600)
+        finally:
+            for p in procs:
+                p.join(timeout=120)
+                if p.is_alive():
+                    p.kill()
+        if any(p.exitcode != 0 for p in procs):
+            raise RuntimeError(f"bench learner: a learner of the group of {n} failed "
+                               f"(exit codes {[p.exitcode for p in procs]})")
+        runs.append(row)
+    base = runs[0]["updates_per_s"] if runs and runs[0]["learners"] == 1 else None
+    for row in runs:
+        row["speedup"] = row["updates_per_s"] / base if base else None
+        if "allreduce_ms" in row:
+            row["allreduce_share"] = row["allreduce_ms"] / row["ms_per_update"]
+    return {"batch_size": cfg.learning.batch_size, "threads_per_learner": 1,
+            "cores": len(os.sched_getaffinity(0)), "runs": runs}
+
+
+__all__ = ["bench_learner_group"]
