@@ -290,6 +290,10 @@ class ServicesConfig:
     """Batched envs per actor."""
     num_shards: int = 2
     """Replay shards."""
+    num_learners: int = 1
+    """Learner processes training as one data-parallel group (``sagmcs.learning.group``): each
+    takes ``learning.batch_size / num_learners`` rows an update and their gradients are averaged,
+    so the group makes one learner's updates faster; 1 = the single learner."""
     sample_batches: int = 8
     """Learner batches each sample call to the shards renders at once (the learner trains on them in
     turn while the next such chunk is prefetched): fewer, larger transfers than one call per

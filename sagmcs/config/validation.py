@@ -125,8 +125,13 @@ def validate(cfg: Config) -> None:
     _positive_int(rp, "replay", "max_bytes")
 
     sv = cfg.services
-    for name in ("num_actors", "envs_per_actor", "num_shards", "sample_batches"):
+    for name in ("num_actors", "envs_per_actor", "num_shards", "sample_batches", "num_learners"):
         _positive_int(sv, "services", name)
+    _check(cfg.learning.batch_size % sv.num_learners == 0, "services.num_learners",
+           f"learning.batch_size {cfg.learning.batch_size} must split evenly over "
+           f"{sv.num_learners} learners")
+    _check(sv.num_learners == 1 or cfg.model.kind != "maac", "services.num_learners",
+           "a learner group trains the Q learners (ms_sdrgn, dgn, dqn), not maac")
     _positive_int(sv, "services", "learner_threads", minimum=0)
     for name in ("metrics_port", "grpc_port"):
         port = getattr(sv, name)

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import ray
 
+from sagmcs.learning.group import group_agrees, join_group
 from sagmcs.learning.targets import given_target_values, strip_target_values
 from sagmcs.replay import deal_batches, full_obs_bytes_per_step
 from sagmcs.train import checkpoint as ckpt
@@ -55,6 +56,17 @@ class LearnerTimings:
     def row(self) -> dict[str, float]:
         """The fields as a training row's ``learner_*`` keys."""
         return {f"learner_{k}": v for k, v in asdict(self).items()}
+
+
+#: Seconds past its own time budget that rank 0 waits for the other ranks' train calls.
+CALL_GRACE_S = 60.0
+
+
+def _free_port() -> int:
+    import socket
+    with socket.socket() as s:
+        s.bind(("", 0))
+        return s.getsockname()[1]
 
 
 def batches_per_call(cfg) -> int:
@@ -108,10 +120,24 @@ class LearnerActor:
     def __init__(self, cfg, run_dir: str, store, shards: list, publish_every: int = 8,
                  resume: bool = False, sample_timeout: float = 0.5, version_floor: int = 0,
                  threads: int = 0, helper_cpus: tuple[int, ...] | None = None,
-                 shard_targets: bool = False):
+                 shard_targets: bool = False, gpus: float = 0, rank: int = 0,
+                 group: tuple[str, int] | None = None):
         import torch
         torch.set_num_threads(threads or cfg.services.learner_threads or os.cpu_count() or 1)
         self.cfg = cfg
+        # a learner group (services.num_learners > 1): rank 0, the learner the driver sees,
+        # creates the other ranks (they die with it) and all join one process group before
+        # their learners are built, so that rank 0's initial weights reach every rank
+        self.rank, self.world = int(rank), int(cfg.services.num_learners)
+        self.peers: list = []
+        if self.world > 1:
+            if self.rank == 0:
+                group = (ray.util.get_node_ip_address(), _free_port())
+                self.peers = [LearnerActor.options(num_gpus=gpus).remote(
+                    cfg, run_dir, store, shards, publish_every, resume, sample_timeout,
+                    version_floor, threads, gpus=gpus, rank=r, group=group)
+                    for r in range(1, self.world)]
+            join_group(self.rank, self.world, *group)
         self.checkpoints = Path(run_dir) / "checkpoints"
         self.store, self.shards = store, list(shards)
         self.publish_every = max(1, int(publish_every))
@@ -143,9 +169,12 @@ class LearnerActor:
             if helper_cpus and cfg.services.prefetch_targets and hasattr(self.learner, "target_values") \
             else None
         self.pending = None           # (the store's set call, its version) not yet answered
-        self.publish()
-        # the shards compute the target values of what they render (sagmcs.learning.targets)
-        self.shard_targets = bool(shard_targets) and hasattr(self.learner, "target_weights")
+        if self.rank == 0:
+            self.publish()
+        # the shards compute the target values of what they render (sagmcs.learning.targets);
+        # not for a group, whose ranks would each send them
+        self.shard_targets = bool(shard_targets) and hasattr(self.learner, "target_weights") \
+            and self.world == 1
         self.sent_target: int | None = None       # the target version the shards were sent
         self.from_shards = 0                      # updates that used the shards' values
         self._send_target(wait=True)
@@ -158,6 +187,8 @@ class LearnerActor:
         return dict(self.counters)
 
     def set_shards(self, shards: list) -> None:
+        for peer in self.peers:
+            peer.set_shards.remote(shards)
         self.shards = list(shards)
         self.skip_until = [0.0] * len(self.shards)
         self.next = None
@@ -279,13 +310,32 @@ class LearnerActor:
         The next batch's sample calls are issued before each update runs."""
         started = time.monotonic()
         self.fault.tick()
+        peers = [p.train.remote(max_updates, max_seconds, progress) for p in self.peers]
+        try:
+            out = self._train(started, max_updates, max_seconds, progress)
+            ray.get(peers, timeout=max_seconds + CALL_GRACE_S)
+        except (RuntimeError, ray.exceptions.RayError) as exc:
+            if self.world == 1:
+                raise
+            # a rank died (its collective failed): this rank goes too, the driver re-creates
+            # the group from the last checkpoint
+            print(f"learner rank {self.rank}: the group broke ({type(exc).__name__}: "
+                  f"{str(exc).splitlines()[0] if str(exc) else ''}); exiting", file=sys.stderr)
+            os._exit(1)
+        return out
+
+    def _train(self, started: float, max_updates: int, max_seconds: float,
+               progress: float | None) -> dict[str, Any]:
         if progress is not None:
             self.learner.set_progress(progress)
-        batch_size = self.cfg.learning.batch_size
+        rows = self.cfg.learning.batch_size // self.world       # this rank's share of a batch
         done, lags = 0, []
-        while done < max_updates and time.monotonic() - started < max_seconds:
-            batch = self._next_batch(batch_size)
-            if batch is None:
+        while True:
+            going = done < max_updates and time.monotonic() - started < max_seconds
+            batch = self._next_batch(rows) if going else None
+            if not group_agrees(batch is not None):   # every rank updates, or none does
+                if batch is not None:
+                    self.ready.appendleft(batch)
                 break
             computed, cpu = time.monotonic(), time.thread_time()
             given = self._given(batch)
@@ -305,7 +355,7 @@ class LearnerActor:
             done += 1
             if len(lags) < 256:
                 lags.extend((self.version - np.asarray(batch["weights_version"])).clip(0)[:8].tolist())
-            if self.updates % self.publish_every == 0:
+            if self.rank == 0 and self.updates % self.publish_every == 0:
                 self._offer()
         if self.pending is not None and ray.wait([self.pending[0]], timeout=0)[0]:
             self._settle(timeout=0)

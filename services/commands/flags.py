@@ -37,6 +37,9 @@ def add_distributed_train_args(p: argparse.ArgumentParser) -> None:
     group.add_argument("--num-actors", type=positive_int, help="rollout actors (services.num_actors)")
     group.add_argument("--envs-per-actor", type=positive_int, help="services.envs_per_actor")
     group.add_argument("--num-shards", type=positive_int, help="replay shards (services.num_shards)")
+    group.add_argument("--num-learners", type=positive_int,
+                       help="learners training as one data-parallel group "
+                            "(services.num_learners)")
     group.add_argument("--duration", type=positive_float,
                        help="train for this many seconds instead of --episodes")
     group.add_argument("--address", help="join a Ray cluster (auto or HOST:PORT) instead of "
@@ -53,8 +56,9 @@ def add_distributed_train_args(p: argparse.ArgumentParser) -> None:
 
 
 #: ``sagmcs train`` flags that only distributed training reads (dest names).
-DISTRIBUTED_ONLY = ("num_actors", "envs_per_actor", "num_shards", "duration", "address", "host",
-                    "metrics_port", "grpc_port", "token", "tls_cert", "tls_key", "insecure")
+DISTRIBUTED_ONLY = ("num_actors", "envs_per_actor", "num_shards", "num_learners", "duration",
+                    "address", "host", "metrics_port", "grpc_port", "token", "tls_cert", "tls_key",
+                    "insecure")
 
 
 def add_serve_args(p: argparse.ArgumentParser) -> None:

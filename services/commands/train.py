@@ -38,7 +38,7 @@ def run_from_args(args) -> int:
 
     run_dir = None
     try:
-        for flag in ("envs_per_actor", "num_actors", "num_shards"):
+        for flag in ("envs_per_actor", "num_actors", "num_shards", "num_learners"):
             if getattr(args, flag) is not None:
                 args.set = (args.set or []) + [f"services.{flag}={getattr(args, flag)}"]
         if getattr(args, "threads", None):

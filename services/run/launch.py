@@ -212,7 +212,7 @@ def build_service(cfg: Config, run: RunDir, resume: bool, plan: CorePlan | None 
         publish_every(cfg),
         resume or run.latest_checkpoint() is not None,     # a re-created learner resumes
         version_floor=floor[0], threads=threads, helper_cpus=others,
-        shard_targets=cfg.services.shard_targets and gpus == 0), mine,
+        shard_targets=cfg.services.shard_targets and gpus == 0, gpus=gpus), mine,
         LEARNER_NICE if plan else None)
     actors = [Component(f"rollout-{i}", lambda i=i: RolloutActor.remote(cfg, i), others)
               for i in range(cfg.services.num_actors)]
