@@ -59,8 +59,10 @@ available_node_types:
       ImageId: ami-PLACEHOLDER          # PLACEHOLDER: the head's image
     resources: {}
   learner_gpu:
+    # one node per learner: a learner group (`sagmcs train --num-learners N`) asks N GPUs and the
+    # autoscaler adds learner_gpu nodes up to max_workers
     min_workers: 1
-    max_workers: 1
+    max_workers: 4
     node_config:
       InstanceType: g6.2xlarge          # one NVIDIA L4, 8 vCPUs
       ImageId: ami-PLACEHOLDER          # PLACEHOLDER: an image with the NVIDIA driver (a Deep Learning AMI)

@@ -187,7 +187,8 @@ def test_ray_cluster_aws_has_one_gpu_node_type_for_the_learner_with_the_cuda_whe
     types = cfg["available_node_types"]
     gpu = [name for name, t in types.items() if t["resources"].get("GPU")]
     assert gpu == ["learner_gpu"] and types["learner_gpu"]["resources"]["GPU"] == 1
-    assert types["learner_gpu"]["min_workers"] == types["learner_gpu"]["max_workers"] == 1
+    # one GPU node for the learner, up to one per learner of a group (--num-learners)
+    assert types["learner_gpu"]["min_workers"] == 1 < types["learner_gpu"]["max_workers"]
     assert types["rollout"]["min_workers"] >= 1 and not types["head"]["resources"].get("GPU")
     # A node type's worker_setup_commands replace the merged setup: the GPU node's list must make
     # the virtualenv itself, then install from the CUDA index and check that torch sees the GPU.

@@ -116,10 +116,11 @@ spec:
       # The learner's GPU node: learning.device=auto (the default) puts the Ray learner on it when
       # the cluster has a GPU; rollout actors and the evaluator stay on CPU workers. Needs the CUDA
       # build of the image (deploy/Dockerfile with TORCH_CUDA=1, tagged sagmcs:cuda) and the NVIDIA
-      # device plugin; scale it to 1 to use it.
+      # device plugin; scale it to 1 to use it. A learner group (`--num-learners N`, i.e.
+      # services.num_learners) asks one GPU per learner: scale it to N (NCCL between the pods).
       replicas: 0
       minReplicas: 0
-      maxReplicas: 1
+      maxReplicas: 4
       rayStartParams:
         object-store-memory: "1000000000"
         num-gpus: "1"

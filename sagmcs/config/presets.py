@@ -38,8 +38,11 @@ def _preset_overrides() -> dict[str, dict[str, dict[str, Any]]]:
             # the shared satellite encoder and batch 64 / width 128 take an update from 540 to
             # 28 GFLOP (docs/results.md, "the paper world"), station features and the ε-flight to a
             # station from `small`, and the learning rate annealed to a tenth over the run against
-            # the validation churn of a constant one (../shared/notes: 0.883 → 0.812 at the end).
-            "reward": dict(battery_potential=20.0, station_potential=200.0, shaping_discount=0.99),
+            # the validation churn of a constant one (../shared/notes: 0.883 → 0.812 at the end);
+            # the battery potential 5, not 20: with 20 the late policies charged past what CFE
+            # pays for and only one seed's final policy of three beat greedy on CFE, with 5 all
+            # three did (docs/results.md, "the paper world").
+            "reward": dict(battery_potential=5.0, station_potential=200.0, shaping_discount=0.99),
             "model": dict(hidden=128, head_dim=32, shared_satellite=True, station_features=True),
             "learning": dict(batch_size=64, episodes=640, lr=3e-4, alpha_lr=3e-4, gamma=0.99,
                              lr_final_fraction=0.1, reward_scale=0.1, target_update_interval=50,
