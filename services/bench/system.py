@@ -77,6 +77,7 @@ def bench_system(cfg, seconds: float, actor_counts=(1, 2), repeats: int = 1,
     spi = cfg.replay.samples_per_insert
     cfg = replace(cfg, eval=replace(cfg.eval, interval_updates=10 ** 9))
     report = {"preset": cfg.preset, **machine_info(), "samples_per_insert": spi,
+              "num_learners": cfg.services.num_learners,
               "repeats": repeats, "runs": []}
 
     def add(run: dict) -> None:
@@ -174,6 +175,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--repeats", type=positive_int, default=1, metavar="N",
                    help="rounds of all modes, alternated (default 1); the summary gives the median "
                         "and range of each Ray run's ratio to its round's serial run")
+    p.add_argument("--num-learners", type=positive_int, metavar="N",
+                   help="the Ray runs' learner group size (services.num_learners; the serial "
+                        "trainer has one learner)")
     p.add_argument("--json", action="store_true")
 
 
@@ -189,6 +193,8 @@ def run(args) -> int:
     from sagmcs.cli.common import config_from_args
     from sagmcs.config import ConfigError
 
+    if getattr(args, "num_learners", None):
+        args.set = (args.set or []) + [f"services.num_learners={args.num_learners}"]
     try:
         report = bench_system(config_from_args(args), args.seconds, tuple(args.actors),
                               args.repeats, on_run=lambda r: print(
