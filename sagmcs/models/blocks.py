@@ -14,7 +14,7 @@ import torch
 from torch import Tensor, nn
 
 from sagmcs.config import EnvConfig
-from sagmcs.models.fused import conv_relu
+from sagmcs.models.fused import conv_relu, exporting
 
 #: (out_channels, stride) of the k3 convs; padding 1 keeps every window S ≥ 1 valid.
 LOCAL_CONVS = ((16, 1), (32, 2))
@@ -77,7 +77,7 @@ class GridEncoder(nn.Module):
         spares the backward pass a copy back to channels_last (≈ 20 % of the local CNN's time in
         bf16); for a small one (acting) the activations are copied to (C, H, W)."""
         first, (N, C, H, W) = self.fcs[0], feature.shape
-        if N <= first.out_features:
+        if N <= first.out_features or exporting():   # ONNX: one size-free path
             return first(feature.flatten(1))
         weight = first.weight
         if torch.is_autocast_enabled(weight.device.type):     # permute the half-size copy

@@ -13,6 +13,8 @@ import torch
 from torch import Tensor, nn
 
 _FUSED_OP = getattr(getattr(torch.ops, "mkldnn", None), "_convolution_pointwise", None)
+#: Whether torch.export (the ONNX exporter) is tracing; older torch has no flag and no need.
+exporting = getattr(torch.compiler, "is_exporting", lambda: False)
 
 
 class _ConvReLU(torch.autograd.Function):
@@ -64,6 +66,8 @@ def fusable(conv: nn.Conv2d, x: Tensor) -> bool:
     only where oneDNN has bf16 kernels: elsewhere the plain conv's own bf16 path runs)."""
     if torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16 \
             and not bf16_kernels():
+        return False
+    if exporting():     # ONNX export: the plain conv + ReLU (same values)
         return False
     return (_FUSED_OP is not None and x.device.type == "cpu" and x.dim() == 4
             and x.shape[0] * x.shape[2] * x.shape[3] >= MIN_POSITIONS
