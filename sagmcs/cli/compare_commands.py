@@ -15,6 +15,8 @@ def _label(path: str, taken: set[str]) -> str:
     p = Path(path)
     if p.is_dir():
         name = p.resolve().name
+    elif p.suffix.lower() == ".onnx":              # beside its torch file's label
+        name = p.name
     elif p.parent.name == "checkpoints":
         name = f"{p.parent.parent.resolve().name}/{p.stem}"
     else:
@@ -29,11 +31,11 @@ def _policies(args):
     """[(label, config, payload or None, reference policy name or None)] in the given order,
     all on the world config of the first checkpoint (or of --preset/--config/--set)."""
     from sagmcs.config import load_config
-    from sagmcs.train.checkpoint import load_checkpoint
+    from sagmcs.deploy.onnx_policy import load_policy   # a .pt or .onnx file
     checkpoints = args.checkpoint or []
     if not checkpoints and not args.policy:
         raise UsageError("compare: give at least one --checkpoint PATH or --policy random|greedy")
-    loaded = [(path, *load_checkpoint(path)) for path in checkpoints]
+    loaded = [(path, *load_policy(path)) for path in checkpoints]
     if args.preset or args.config or args.set:
         base = load_config(args.config or args.preset or (loaded[0][1] if loaded else "paper"),
                            args.set or [])
@@ -44,7 +46,7 @@ def _policies(args):
     out, taken = [], set()
     for path, stored, _ in loaded:
         cfg = replace(base, model=stored.model, learning=stored.learning)
-        _, payload = load_checkpoint(path, expect=cfg)
+        _, payload = load_policy(path, expect=cfg)
         label = _label(path, taken)
         taken.add(label)
         out.append((label, cfg, payload, None))
@@ -60,10 +62,10 @@ def cmd_compare(args) -> int:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from sagmcs.compare import COMPARE_METRICS, compare
+    from sagmcs.deploy.onnx_policy import evaluate_loaded
     from sagmcs.policies import make_policy
     from sagmcs.rollout import evaluate_policy
     from sagmcs.seeds import check_eval_seed
-    from sagmcs.train.serial import evaluate_network
 
     check_eval_seed(args.seed, -(-args.episodes // 64))
     if args.dropout is not None and not 0.0 <= args.dropout <= 1.0:
@@ -83,10 +85,8 @@ def cmd_compare(args) -> int:
                                          args.episodes, seed=args.seed, dropout=args.dropout,
                                          on_step=advance)
             else:
-                learner = payload["learner"]
-                result = evaluate_network(cfg, learner["model"], float(learner.get("alpha", 0.1)),
-                                          args.episodes, args.seed, dropout=args.dropout,
-                                          on_step=advance)
+                result = evaluate_loaded(cfg, payload, args.episodes, args.seed,
+                                         dropout=args.dropout, on_step=advance)
             runs.append((label, result))
     rows = compare(runs)
     dropout = base.env.comm_dropout if args.dropout is None else args.dropout
@@ -134,7 +134,11 @@ def _table(title: str, rows, metrics):
 
 
 def cmd_export(args) -> int:
+    from sagmcs.deploy import is_onnx
     from sagmcs.train.checkpoint import export_policy
+    if is_onnx(args.checkpoint):
+        raise UsageError(f"--checkpoint: {args.checkpoint} is an ONNX file; export reads a "
+                         "checkpoint, run directory or policy .pt file")
     card = {}
     if args.card:
         try:
@@ -143,7 +147,11 @@ def cmd_export(args) -> int:
             raise UsageError(f"--card: cannot read a JSON object from {args.card} ({exc})") from None
         if not isinstance(card, dict):
             raise UsageError(f"--card: {args.card} must hold a JSON object")
-    path = export_policy(args.checkpoint, args.out, card)
+    if args.format == "onnx":
+        from sagmcs.deploy.onnx_export import export_onnx
+        path = export_onnx(args.checkpoint, args.out, card)
+    else:
+        path = export_policy(args.checkpoint, args.out, card)
     console().print(f"policy written to {path} ({path.stat().st_size / 1e6:.2f} MB)")
     return 0
 
@@ -154,7 +162,8 @@ def add_parsers(sub) -> None:
     p = sub.add_parser("compare", help="compare checkpoints and reference policies on the same "
                                        "held-out worlds, with confidence intervals and p-values")
     p.add_argument("--checkpoint", action="append", metavar="PATH",
-                   help="checkpoint file, run directory or exported policy (repeatable)")
+                   help="checkpoint file, run directory or exported policy, .pt or .onnx "
+                        "(repeatable)")
     p.add_argument("--policy", action="append", choices=["random", "greedy"],
                    help="a reference policy (repeatable)")
     p.add_argument("--preset", help="world preset (default: the first checkpoint's config)")
@@ -169,6 +178,9 @@ def add_parsers(sub) -> None:
 
     p = sub.add_parser("export", help="write a checkpoint's policy as a weights-only file")
     p.add_argument("--checkpoint", required=True, help="checkpoint file or run directory")
-    p.add_argument("--out", required=True, help="output .pt path")
+    p.add_argument("--out", required=True, help="output path (.pt, or .onnx for --format onnx)")
     p.add_argument("--card", help="JSON file with the model card to embed")
+    p.add_argument("--format", choices=["torch", "onnx"], default="torch",
+                   help="torch: weights-only policy file (default); onnx: the acting network "
+                        "for onnxruntime, card in its metadata (the deploy extra)")
     p.set_defaults(func=cmd_export)

@@ -83,15 +83,15 @@ def report_training(cfg: Config, result, run_dir: Path, as_json: bool, extra: di
 
 def _checkpoint_config(args) -> tuple[Config, dict | None]:
     """The config to evaluate with and the checkpoint payload (None for reference policies)."""
-    from sagmcs.train.checkpoint import load_checkpoint
+    from sagmcs.deploy.onnx_policy import load_policy   # a .pt or .onnx file
     if args.checkpoint is None:
         if args.policy is None:
             raise UsageError("evaluate: give --checkpoint PATH or --policy random|greedy")
         return load_config(args.preset or "paper", args.set or []), None
-    stored, _ = load_checkpoint(args.checkpoint)
+    stored, _ = load_policy(args.checkpoint)
     cfg = stored if args.preset is None and not args.set else replace(
         load_config(args.preset or stored, args.set or []), model=stored.model)
-    _, payload = load_checkpoint(args.checkpoint, expect=cfg)
+    _, payload = load_policy(args.checkpoint, expect=cfg)
     return cfg, payload
 
 
@@ -109,10 +109,10 @@ def _dropouts(text: str | None) -> list[float | None]:
 
 
 def cmd_evaluate(args) -> int:
+    from sagmcs.deploy.onnx_policy import evaluate_loaded
     from sagmcs.env.metrics import summarize
     from sagmcs.policies import make_policy
     from sagmcs.rollout import evaluate_policy
-    from sagmcs.train.serial import evaluate_network
 
     cfg, payload = _checkpoint_config(args)
     rows = []
@@ -121,9 +121,7 @@ def cmd_evaluate(args) -> int:
             results = evaluate_policy(cfg, lambda env: make_policy(args.policy, env, seed=args.seed),
                                       args.episodes, seed=args.seed, dropout=p)
         else:
-            learner = payload["learner"]
-            results = evaluate_network(cfg, learner["model"], float(learner.get("alpha", 0.1)),
-                                       args.episodes, seed=args.seed, dropout=p)
+            results = evaluate_loaded(cfg, payload, args.episodes, seed=args.seed, dropout=p)
         rows.append((cfg.env.comm_dropout if p is None else p, summarize(results)))
     from sagmcs.train.checkpoint import checkpoint_file
     label = args.policy if payload is None else str(checkpoint_file(args.checkpoint))  # the file
@@ -138,10 +136,10 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_render(args) -> int:
+    from sagmcs.deploy.onnx_policy import evaluate_loaded
     from sagmcs.env.render import EpisodeRecorder
     from sagmcs.policies import make_policy
     from sagmcs.rollout import evaluate_policy
-    from sagmcs.train.serial import evaluate_network
 
     cfg, payload = _checkpoint_config(args)
     recorders = []
@@ -154,9 +152,7 @@ def cmd_render(args) -> int:
         evaluate_policy(cfg, lambda env: make_policy(args.policy, env, seed=args.seed), 1,
                         seed=args.seed, recorder_factory=record)
     else:
-        learner = payload["learner"]
-        evaluate_network(cfg, learner["model"], float(learner.get("alpha", 0.1)), 1,
-                         seed=args.seed, recorder_factory=record)
+        evaluate_loaded(cfg, payload, 1, seed=args.seed, recorder_factory=record)
     recorders[0].save(args.out)
     console().print(f"episode rendered to {args.out}")
     return 0
@@ -204,7 +200,8 @@ def add_parsers(sub) -> dict:
     for name, helptext in (("evaluate", "evaluate a checkpoint or a reference policy"),
                            ("render", "render one episode of a checkpoint or reference policy")):
         p = sub.add_parser(name, help=helptext)
-        p.add_argument("--checkpoint", help="checkpoint file or run directory")
+        p.add_argument("--checkpoint", help="checkpoint file, run directory, or exported "
+                                            "policy (.pt or .onnx)")
         p.add_argument("--policy", choices=["random", "greedy"])
         p.add_argument("--preset", help="evaluate on this preset (default: the checkpoint's)")
         p.add_argument("--set", action="append", metavar="KEY=VALUE")
