@@ -6,7 +6,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from sagmcs.cli import compare_commands, env_commands, experiment_commands, train_commands
+from sagmcs.cli import (compare_commands, deploy_commands, env_commands, experiment_commands,
+                        train_commands)
 from sagmcs.cli.common import OneLineParser, UsageError, add_config_args, int_list, positive_int
 from sagmcs.config import ConfigError
 
@@ -42,6 +43,7 @@ def build_parser(extend=None) -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=env_commands.cmd_bench_env)
     train_commands.add_bench_parsers(bench)
+    deploy_commands.add_bench_parsers(bench)
 
     cfg = sub.add_parser("config", help="configs").add_subparsers(dest="config_command",
                                                                   required=True)

@@ -1,5 +1,5 @@
-"""``sagmcs export --format onnx`` and ``.onnx`` files in ``evaluate``, ``compare`` and ``render``,
-as a user runs them."""
+"""``sagmcs export --format onnx``, ``.onnx`` files in ``evaluate``/``compare``/``render`` and
+``sagmcs bench onboard``, as a user runs them."""
 
 import json
 import subprocess
@@ -8,7 +8,7 @@ import sys
 import pytest
 
 from cli_helpers import run  # tests/cli is on sys.path (pytest rootdir-less import)
-from tests.deploy.deploy_helpers import PRETRAINED, require_deploy_extra
+from tests.deploy.deploy_helpers import PRETRAINED, require_deploy_extra, tiny_policy
 
 # end-to-end: every test runs `python -m sagmcs …` as a user would (seconds each)
 pytestmark = pytest.mark.slow
@@ -84,3 +84,19 @@ def test_bad_input_is_one_line_with_status_2_and_writes_nothing(small_onnx, tmp_
         assert len(lines) == 1 and message in lines[0], (argv, proc.stderr)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["text.onnx"]   # no output, no temp file
 
+
+def test_bench_onboard_json(tmp_path):
+    require_deploy_extra()
+    _, _, path = tiny_policy(tmp_path / "tiny.pt")
+    report = json.loads(run("bench", "onboard", "--checkpoint", str(path), "--repeats", "5",
+                            "--warmup", "1", "--json").stdout)
+    assert report["model"] == "ms_sdrgn" and report["threads"] == 1 and report["repeats"] == 5
+    assert {"cpu", "cpu_flags", "cpu_capability", "commit", "onnxruntime", "torch"} <= set(report)
+    assert report["onnx_mb"] > 0 and report["torch_weights_mb"] > 0
+    assert [(c["call"], c["num_envs"], c["num_uavs"]) for c in report["calls"]] == [
+        ("1 UAV", 1, 1), ("swarm", 1, 4)]
+    for call in report["calls"]:
+        for runtime in ("torch", "onnx"):
+            p50, p99 = call[f"{runtime}_p50_ms"], call[f"{runtime}_p99_ms"]
+            assert 0 < p50 <= p99
+        assert 0 <= call["max_abs_diff"] < 1e-4 and call["speedup_p50"] > 0
