@@ -79,7 +79,7 @@ def bench_onboard(source: str | Path, repeats: int = 1000, warmup: int = 50) -> 
         weights = io.BytesIO()
         torch.save(model.state_dict(), weights)
         network = OnnxNetwork(session_for(data, threads=1), getattr(model, "hidden_size", 0))
-        first, second = example_inputs(cfg, 0, steps=2, num_envs=1)
+        first, second = example_inputs(cfg, steps=2, num_envs=1)
         hidden = network.run(first)[1]          # the state after one step, as in flight
         calls = []
         for name, U in (("1 UAV", 1), ("swarm", cfg.env.num_uavs)):

@@ -71,7 +71,7 @@ class ActingNetwork(nn.Module):
         return (out, new_hidden) if self.recurrent else out
 
 
-def example_inputs(cfg: Config, hidden_size: int, steps: int = 1, num_envs: int = 2,
+def example_inputs(cfg: Config, steps: int = 1, num_envs: int = 2,
                    seed: int = 0) -> list[tuple[np.ndarray, ...]]:
     """Model inputs of ``steps`` consecutive steps of real episodes (random actions), as numpy
     arrays in :data:`INPUT_NAMES` order, without ``hidden``."""
@@ -115,7 +115,7 @@ def onnx_model(model: nn.Module, cfg: Config, alpha: float, card: dict[str, Any]
     wrapper = ActingNetwork(model)
     # Example sizes: two different values >= 2, so that neither axis is specialised or merged.
     trace_cfg = cfg if cfg.env.num_uavs >= 3 else replace(cfg, env=replace(cfg.env, num_uavs=3))
-    args = tuple(torch.from_numpy(a) for a in example_inputs(trace_cfg, 0)[0])
+    args = tuple(torch.from_numpy(a) for a in example_inputs(trace_cfg)[0])
     E, U = Dim("num_envs"), Dim("num_uavs")
     shapes: dict[str, Any] = {"local": {0: E, 1: U}, "satellite": {0: E},
                               "satellite_cell": {0: E, 1: U}, "self_obs": {0: E, 1: U},
@@ -167,7 +167,7 @@ def check_against_torch(wrapper: ActingNetwork, data: bytes, cfg: Config, steps:
     from sagmcs.deploy.onnx_policy import OnnxNetwork, session_for
     network = OnnxNetwork(session_for(data), getattr(wrapper.model, "hidden_size", 0))
     worst, hidden, hidden_ort = 0.0, None, None
-    for arrays in example_inputs(cfg, 0, steps=steps, num_envs=3):
+    for arrays in example_inputs(cfg, steps=steps, num_envs=3):
         tensors = [torch.from_numpy(a) for a in arrays]
         with torch.no_grad():
             out = wrapper(*tensors, hidden) if wrapper.recurrent else wrapper(*tensors)
