@@ -30,8 +30,8 @@ def _rank(rank: int, world: int, port: int, cfg: Config, seconds: float, out) ->
     import torch.distributed as dist
 
     from sagmcs.bench import _sample_batch_source
-    from sagmcs.learning.group import (batch_share, gradient_bytes, group_agrees, join_group,
-                                       leave_group)
+    from sagmcs.learning.group import (batch_share, exit_rank, gradient_bytes, group_agrees,
+                                       join_group, leave_group)
     from sagmcs.learning.learner import make_learner
     from sagmcs.models import recurrent_size
     cores = sorted(os.sched_getaffinity(0))
@@ -68,8 +68,12 @@ def _rank(rank: int, world: int, port: int, cfg: Config, seconds: float, out) ->
             row["allreduce_ms"] = 1e3 * statistics.median(times)
         if rank == 0:
             out.put(row)
-    finally:
         leave_group()
+    except BaseException:
+        import traceback
+        traceback.print_exc()
+        exit_rank(out, 1)
+    exit_rank(out, 0)
 
 
 def bench_learner_group(cfg: Config, learners: list[int], seconds: float = 3.0) -> dict[str, Any]:

@@ -37,8 +37,27 @@ def join_group(rank: int, world_size: int, host: str, port: int, backend: str | 
 
 
 def leave_group() -> None:
+    """Leaves the group in step with the other ranks (a barrier first: no rank tears its
+    connections down while another still reduces)."""
     if in_group():
-        dist.destroy_process_group()
+        try:
+            dist.barrier()
+        finally:
+            dist.destroy_process_group()
+
+
+def exit_rank(queue=None, code: int = 0) -> None:
+    """Ends a rank process started for a group (benchmarks, tests): flushes ``queue`` (a
+    multiprocessing queue it answered on), then exits without the interpreter's teardown, where
+    gloo's threads may abort the process ("terminate called without an active exception")."""
+    import os
+    import sys
+    if queue is not None:
+        queue.close()
+        queue.join_thread()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def in_group() -> bool:
@@ -106,5 +125,5 @@ def gradient_bytes(model: torch.nn.Module) -> int:
     return sum(p.numel() * p.element_size() for p in model.parameters() if p.requires_grad)
 
 
-__all__ = ["join_group", "leave_group", "in_group", "group_size", "group_rank", "group_agrees",
+__all__ = ["join_group", "leave_group", "exit_rank", "in_group", "group_size", "group_rank", "group_agrees",
            "batch_share", "data_parallel", "average_gradient", "gradient_bytes", "GROUP_TIMEOUT_S"]

@@ -130,7 +130,10 @@ def test_a_file_that_is_not_a_sagmcs_policy_is_refused_with_one_line(tmp_path):
     x = helper.make_tensor_value_info("x", TensorProto.FLOAT, [1])
     graph = helper.make_graph([helper.make_node("Identity", ["x"], ["y"])], "g", [x],
                               [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1])])
-    onnx.save(helper.make_model(graph), tmp_path / "other.onnx")
+    # an opset and IR version every onnxruntime of the deploy extra loads (the newest onnx
+    # writes a default opset that an older onnxruntime refuses)
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], ir_version=8),
+              tmp_path / "other.onnx")
     (tmp_path / "text.onnx").write_text("not a model")
     for name, message in (("other.onnx", "not a sagmcs policy"), ("text.onnx", "not a valid ONNX"),
                           ("missing.onnx", "no such file")):

@@ -12,7 +12,8 @@ import torch
 import torch.multiprocessing as mp
 
 from sagmcs.config import load_config
-from sagmcs.learning.group import batch_share, group_agrees, join_group, leave_group
+from sagmcs.learning.group import (batch_share, exit_rank, group_agrees, join_group,
+                                   leave_group)
 from sagmcs.learning.learner import make_learner
 
 QUICK = ["learning.batch_size=8", "learning.target_update_interval=2", "learning.precision=fp32",
@@ -58,8 +59,12 @@ def rank_main(rank: int, port: int, synced: bool, out) -> None:
             learner.update(batch_share(batch, rank, 2))
             steps.append(snapshot(learner))
         out.put((rank, steps))
-    finally:
         leave_group()
+    except BaseException:
+        import traceback
+        traceback.print_exc()
+        exit_rank(out, 1)
+    exit_rank(out, 0)
 
 
 def run_group(synced: bool) -> dict[int, list]:
