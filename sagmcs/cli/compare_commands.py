@@ -9,8 +9,13 @@ from dataclasses import replace
 from sagmcs.cli.common import UsageError, console
 
 
-def _label(path: str, taken: set[str]) -> str:
-    """A short name: the run directory, ``run/best`` for run/checkpoints/best.pt, or the stem."""
+#: --shield: the model.action_shield values each checkpoint is evaluated with (None: its own).
+SHIELD_CHOICES = {None: (None,), "on": (True,), "off": (False,), "both": (False, True)}
+
+
+def _label(path: str, taken: set[str], suffix: str = "") -> str:
+    """A short name: the run directory, ``run/best`` for run/checkpoints/best.pt, or the stem,
+    then ``suffix``."""
     from pathlib import Path
     p = Path(path)
     if p.is_dir():
@@ -21,6 +26,7 @@ def _label(path: str, taken: set[str]) -> str:
         name = f"{p.parent.parent.resolve().name}/{p.stem}"
     else:
         name = p.stem
+    name += suffix
     label, i = name, 2
     while label in taken:
         label, i = f"{name} #{i}", i + 1
@@ -45,11 +51,13 @@ def _policies(args):
         raise UsageError("compare: give --preset (or --config) when comparing reference policies only")
     out, taken = [], set()
     for path, stored, _ in loaded:
-        cfg = replace(base, model=stored.model, learning=stored.learning)
-        _, payload = load_policy(path, expect=cfg)
-        label = _label(path, taken)
-        taken.add(label)
-        out.append((label, cfg, payload, None))
+        for shield in SHIELD_CHOICES[args.shield]:
+            model = stored.model if shield is None else replace(stored.model, action_shield=shield)
+            cfg = replace(base, model=model, learning=stored.learning)
+            _, payload = load_policy(path, expect=cfg)
+            label = _label(path, taken, " +shield" if shield else "")
+            taken.add(label)
+            out.append((label, cfg, payload, None))
     for name in args.policy or []:
         if name in taken:
             raise UsageError(f"--policy: {name} given twice")
@@ -173,6 +181,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--seed", type=int, default=2026, help="first evaluation seed (held out: "
                    "training worlds use seeds >= 2**32)")
     p.add_argument("--dropout", type=float, help="comm dropout (default: the config's)")
+    p.add_argument("--shield", choices=["on", "off", "both"],
+                   help="evaluate each checkpoint with its action shield on, off or both ways "
+                        "(default: as its config says; model.action_shield)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_compare)
 

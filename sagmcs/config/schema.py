@@ -193,6 +193,10 @@ class ModelConfig:
     station_features: bool = False
     """Also feed the self encoder the nearest station's unit direction, distance and need ×
     direction, computed from the agent's own self observation (off = the paper's encoder)."""
+    action_shield: bool = False
+    """Remove the actions the agent can see would collide (its local obstacle window, position
+    and velocity: :mod:`sagmcs.env.shield`) from acting and from the learner's targets (off =
+    the paper's policy, which may fly into obstacles and walls)."""
 
 
 @dataclass(frozen=True)

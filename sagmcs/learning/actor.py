@@ -13,13 +13,16 @@ import torch
 
 from sagmcs.config import Config
 from sagmcs.core import Policy
+from sagmcs.env.shield import allowed_actions, mask_blocked
 from sagmcs.learning import schedules
 from sagmcs.models import obs_to_torch
 
 
 class NetworkActor(Policy):
     """Acts for a batched env with ε-multinomial over softmax(Q/α) (soft variants), ε-greedy over
-    Q (DQN, DGN, -Soft) or sampling MAAC's actor. ``mode="eval"`` uses ε = 0."""
+    Q (DQN, DGN, -Soft) or sampling MAAC's actor. ``mode="eval"`` uses ε = 0. With
+    ``model.action_shield`` every choice, exploration included, is among the actions the agent
+    sees to be safe (:mod:`sagmcs.env.shield`)."""
 
     def __init__(self, cfg: Config, model: torch.nn.Module, seed: int | None = None,
                  mode: str = "train"):
@@ -33,6 +36,7 @@ class NetworkActor(Policy):
         self.alpha = float(cfg.learning.alpha_init)
         self.version = 0
         self.hidden: torch.Tensor | None = None
+        self.shield = bool(cfg.model.action_shield)
 
     def load_weights(self, weights: dict[str, torch.Tensor], version: int,
                      alpha: float | None = None) -> None:
@@ -70,15 +74,17 @@ class NetworkActor(Policy):
         E, U = info["adjacency"].shape[:2]
         guide = (schedules.station_guide(obs["self"], self.cfg.learning.explore_to_station_below)
                  if self.epsilon > 0 else None)
+        allowed = allowed_actions(self.cfg.env, obs) if self.shield else None
         if self.kind == "maac":
             logits, _ = self.model(inp, None)
-            probs = torch.softmax(logits, -1).numpy()
-            return schedules.sample_epsilon_multinomial(probs, self.epsilon, self.rng, guide)
+            probs = torch.softmax(mask_blocked(logits, allowed), -1).numpy()
+            return schedules.sample_epsilon_multinomial(probs, self.epsilon, self.rng, guide, allowed)
         hidden = self.hidden
         if hidden is None and getattr(self.model, "hidden_size", 0):
             hidden = self.model.initial_hidden(E, U)
         q, self.hidden = self.model(inp, hidden)
+        q = mask_blocked(q, allowed)
         if self.soft:
             probs = torch.softmax(q / self.alpha, -1).double().numpy()
-            return schedules.sample_epsilon_multinomial(probs, self.epsilon, self.rng, guide)
-        return schedules.sample_epsilon_greedy(q.numpy(), self.epsilon, self.rng, guide)
+            return schedules.sample_epsilon_multinomial(probs, self.epsilon, self.rng, guide, allowed)
+        return schedules.sample_epsilon_greedy(q.numpy(), self.epsilon, self.rng, guide, allowed)

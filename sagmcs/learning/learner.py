@@ -18,6 +18,7 @@ import torch
 from sagmcs.config import Config, ConfigError
 from sagmcs.core import Learner
 from sagmcs.env.physics import NUM_ACTIONS
+from sagmcs.env.shield import allowed_actions, mask_blocked
 from sagmcs.learning import losses
 from sagmcs.learning.allocator import keep_freed_memory
 from sagmcs.learning.group import average_gradient, data_parallel, group_size
@@ -203,6 +204,8 @@ class QLearner(Learner):
                 with torch.no_grad():
                     next_q, _ = self.target(next_inp, next_hidden)
         q, next_q = q.float(), next_q.to(self.device).float()
+        allowed = self._allowed(batch, "obs")
+        next_q = mask_blocked(next_q, self._allowed(batch, "next_obs"))
         with torch.no_grad():
             alpha = self.alpha.detach()
             gamma = _discount(batch, ln.gamma, self.device)
@@ -218,7 +221,7 @@ class QLearner(Learner):
         grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), GRAD_CLIP)
         self.optimizer.step()
 
-        mean_entropy = losses.entropy(q.detach() / alpha).mean()
+        mean_entropy = losses.entropy(mask_blocked(q.detach(), allowed) / alpha).mean()
         if self.soft:
             self.alpha_optimizer.zero_grad(set_to_none=True)
             losses.temperature_loss(self.alpha, mean_entropy, self.entropy_target).backward()
@@ -233,6 +236,12 @@ class QLearner(Learner):
                                            "demo_margin_loss": float(margin.detach())}
         return {"loss": float(loss.detach()), "alpha": self.temperature, "entropy": float(mean_entropy),
                 "grad_norm": float(grad_norm), **_q_stats(q.detach(), actions, y), **extra}
+
+    def _allowed(self, batch: dict[str, Any], key: str) -> np.ndarray | None:
+        """The action shield's allowed actions of the batch's ``obs`` or ``next_obs`` (None when
+        ``model.action_shield`` is off): bootstrap targets and the policy's entropy range over
+        the actions the policy can take."""
+        return allowed_actions(self.cfg.env, batch[key]) if self.cfg.model.action_shield else None
 
     def _demo_margin(self, batch, inp, q, actions):
         """DQfD's margin loss on the batch's demonstrated UAV-steps below learning.demo_margin_below

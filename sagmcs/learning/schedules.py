@@ -26,22 +26,25 @@ def epsilon_greedy(progress: float, start: float, end: float, decay_fraction: fl
 
 
 def sample_epsilon_multinomial(probs: np.ndarray, epsilon: float, rng: np.random.Generator,
-                               guide: np.ndarray | None = None) -> np.ndarray:
+                               guide: np.ndarray | None = None,
+                               allowed: np.ndarray | None = None) -> np.ndarray:
     """With probability ε an exploratory action, else a sample from π; probs (..., A).
 
     The exploratory action is uniform, or ``guide`` where it is >= 0 (see
-    :func:`station_guide`)."""
+    :func:`station_guide`); with ``allowed`` (..., A) bool (the action shield) it is uniform over
+    the allowed actions and a guide is followed only where it is allowed."""
     cdf = np.cumsum(probs, -1)
     u = rng.random(probs.shape[:-1] + (1,)) * cdf[..., -1:]
     sampled = (u > cdf).sum(-1)
     sampled = np.minimum(sampled, probs.shape[-1] - 1)
-    return _explore(sampled, probs.shape[-1], epsilon, rng, guide)
+    return _explore(sampled, probs.shape[-1], epsilon, rng, guide, allowed)
 
 
 def sample_epsilon_greedy(q: np.ndarray, epsilon: float, rng: np.random.Generator,
-                          guide: np.ndarray | None = None) -> np.ndarray:
+                          guide: np.ndarray | None = None,
+                          allowed: np.ndarray | None = None) -> np.ndarray:
     """With probability ε an exploratory action (as above), else argmax Q; q (..., A)."""
-    return _explore(q.argmax(-1), q.shape[-1], epsilon, rng, guide)
+    return _explore(q.argmax(-1), q.shape[-1], epsilon, rng, guide, allowed)
 
 
 def station_guide(self_obs: np.ndarray, below: float) -> np.ndarray | None:
@@ -59,10 +62,17 @@ def station_guide(self_obs: np.ndarray, below: float) -> np.ndarray | None:
 
 
 def _explore(actions: np.ndarray, num_actions: int, epsilon: float,
-             rng: np.random.Generator, guide: np.ndarray | None = None) -> np.ndarray:
+             rng: np.random.Generator, guide: np.ndarray | None = None,
+             allowed: np.ndarray | None = None) -> np.ndarray:
     if epsilon <= 0:
         return actions.astype(np.int64)
-    explore = rng.integers(0, num_actions, actions.shape)
+    if allowed is None:
+        explore = rng.integers(0, num_actions, actions.shape)
+    else:
+        explore = np.where(allowed, rng.random(allowed.shape), -1.0).argmax(-1)
+        if guide is not None:
+            guide = np.where(np.take_along_axis(allowed, np.maximum(guide, 0)[..., None], -1)[..., 0],
+                             guide, -1)
     if guide is not None:
         explore = np.where(guide >= 0, guide, explore)
     return np.where(rng.random(actions.shape) < epsilon, explore, actions).astype(np.int64)

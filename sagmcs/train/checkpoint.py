@@ -139,10 +139,16 @@ def latest_checkpoint(directory: str | Path) -> Path | None:
     return None
 
 
+#: Model fields that change how a network's output is acted on, not its parameters.
+ACTING_ONLY = ("action_shield",)
+
+
 def _shape_fields(cfg: Config) -> dict[str, Any]:
-    """What decides parameter shapes: the model config and the observation geometry."""
+    """What decides parameter shapes: the model config (but the action shield, which acts on
+    the network's output) and the observation geometry."""
     env = cfg.env
-    return {**{f"model.{k}": v for k, v in dataclasses.asdict(cfg.model).items()},
+    return {**{f"model.{k}": v for k, v in dataclasses.asdict(cfg.model).items()
+               if k not in ACTING_ONLY},
             "env.num_stations": env.num_stations, "env.window": env.window,
             "env.satellite_size": env.satellite_size}
 

@@ -37,6 +37,19 @@ def test_compare_json_same_worlds_and_statistics(run_dir):
     assert "drained_share" in out["policies"][0]["metrics"]
 
 
+def test_compare_shield_evaluates_each_checkpoint_with_and_without_its_action_shield(run_dir):
+    out = json.loads(run("compare", "--checkpoint", str(run_dir), "--shield", "both",
+                         "--episodes", "6", "--seed", "40", "--json").stdout)
+    rows = {row["policy"]: row["metrics"] for row in out["policies"]}
+    assert list(rows) == ["run", "run +shield"]
+    assert rows["run +shield"]["collisions"]["mean"] <= rows["run"]["collisions"]["mean"]
+    assert rows["run +shield"]["collisions"]["mean"] < 0.05
+    on = json.loads(run("compare", "--checkpoint", str(run_dir), "--shield", "on",
+                        "--episodes", "6", "--seed", "40", "--json").stdout)
+    assert [row["policy"] for row in on["policies"]] == ["run +shield"]
+    assert on["policies"][0]["metrics"]["cfe"]["mean"] == rows["run +shield"]["cfe"]["mean"]
+
+
 def test_compare_table(run_dir):
     proc = run("compare", "--checkpoint", str(run_dir / "checkpoints" / "latest.pt"), "--policy",
                "greedy", "--episodes", "3", "--seed", "7")
