@@ -71,10 +71,14 @@ def _checkpoint_config(args) -> tuple[Config, dict | None]:
     if args.checkpoint is None:
         if args.policy is None:
             raise UsageError("evaluate: give --checkpoint PATH or --policy random|greedy")
+        if args.shield:
+            raise UsageError("--shield: the action shield is a checkpoint's; give --checkpoint")
         return load_config(args.preset or "paper", args.set or []), None
     stored, _ = load_policy(args.checkpoint)
     cfg = stored if args.preset is None and not args.set else replace(
         load_config(args.preset or stored, args.set or []), model=stored.model)
+    if args.shield:
+        cfg = replace(cfg, model=replace(cfg.model, action_shield=args.shield == "on"))
     _, payload = load_policy(args.checkpoint, expect=cfg)
     return cfg, payload
 
@@ -109,6 +113,8 @@ def cmd_evaluate(args) -> int:
         rows.append((cfg.env.comm_dropout if p is None else p, summarize(results)))
     from sagmcs.train.checkpoint import checkpoint_file
     label = args.policy if payload is None else str(checkpoint_file(args.checkpoint))  # the file
+    if payload is not None and cfg.model.action_shield:
+        label += " +shield"
     if args.json:
         print(json.dumps({"policy": label, "preset": cfg.preset, "episodes": args.episodes,
                           "seed": args.seed, "rows": [{"comm_dropout": p, "metrics": m}
@@ -190,6 +196,9 @@ def add_parsers(sub) -> dict:
         p.add_argument("--preset", help="evaluate on this preset (default: the checkpoint's)")
         p.add_argument("--set", action="append", metavar="KEY=VALUE")
         p.add_argument("--seed", type=int, default=12345)
+        p.add_argument("--shield", choices=["on", "off"],
+                       help="the checkpoint's action shield on or off (default: as its config "
+                            "says; model.action_shield)")
         if name == "evaluate":
             p.add_argument("--episodes", type=positive_int, default=32)
             p.add_argument("--dropout", help="comma-separated dropout values, e.g. 0,0.5,1")

@@ -52,6 +52,21 @@ def test_evaluate_and_render_an_onnx_file_on_a_larger_swarm(small_onnx, tmp_path
     assert (tmp_path / "e.gif").stat().st_size > 0
 
 
+def test_the_action_shield_acts_the_same_on_an_onnx_file(small_onnx):
+    """--shield on: the shield works on the observations outside the network, so the torch file
+    and its ONNX export fly alike with it, and the shielded policy collides less."""
+    args = ("--episodes", "4", "--seed", "9", "--json")
+    rows = {(p.suffix, shield): json.loads(run("evaluate", "--checkpoint", str(p), "--shield", shield,
+                                               *args).stdout)
+            for p in (SMALL, small_onnx) for shield in ("on", "off")}
+    on, onnx_on, off = rows[".pt", "on"], rows[".onnx", "on"], rows[".pt", "off"]
+    assert on["policy"].endswith("+shield") and not off["policy"].endswith("+shield")
+    metric = lambda out, name: out["rows"][0]["metrics"][name]["mean"]  # noqa: E731
+    for name in ("cfe", "reward", "collisions"):
+        assert metric(onnx_on, name) == pytest.approx(metric(on, name), rel=0.01, abs=1e-3)
+    assert metric(on, "collisions") < metric(off, "collisions")
+
+
 def _without(module: str, *argv: str) -> subprocess.CompletedProcess:
     """``sagmcs ARGV`` in a Python where ``module`` cannot be imported (as if not installed)."""
     code = (f"import sys; sys.modules[{module!r}] = None\n"
