@@ -155,11 +155,12 @@ def cmd_export(args) -> int:
             raise UsageError(f"--card: cannot read a JSON object from {args.card} ({exc})") from None
         if not isinstance(card, dict):
             raise UsageError(f"--card: {args.card} must hold a JSON object")
+    shield = None if args.shield is None else args.shield == "on"
     if args.format == "onnx":
         from sagmcs.deploy.onnx_export import export_onnx
-        path = export_onnx(args.checkpoint, args.out, card)
+        path = export_onnx(args.checkpoint, args.out, card, shield)
     else:
-        path = export_policy(args.checkpoint, args.out, card)
+        path = export_policy(args.checkpoint, args.out, card, shield)
     console().print(f"policy written to {path} ({path.stat().st_size / 1e6:.2f} MB)")
     return 0
 
@@ -191,6 +192,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--checkpoint", required=True, help="checkpoint file or run directory")
     p.add_argument("--out", required=True, help="output path (.pt, or .onnx for --format onnx)")
     p.add_argument("--card", help="JSON file with the model card to embed")
+    p.add_argument("--shield", choices=["on", "off"],
+                   help="record the action shield on or off in the exported config (default: "
+                        "the checkpoint's; model.action_shield)")
     p.add_argument("--format", choices=["torch", "onnx"], default="torch",
                    help="torch: weights-only policy file (default); onnx: the acting network "
                         "for onnxruntime, card in its metadata (the deploy extra)")

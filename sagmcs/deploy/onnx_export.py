@@ -35,7 +35,7 @@ from torch import Tensor, nn
 from sagmcs.config import Config
 from sagmcs.deploy import INPUT_NAMES, ONNX_FORMAT, SIZE_FREE, OnnxError, require  # noqa: F401
 from sagmcs.files import atomic_write
-from sagmcs.train.checkpoint import load_checkpoint
+from sagmcs.train.checkpoint import load_checkpoint, with_shield
 
 #: Largest |Δ| between torch and onnxruntime, relative to max(1, |q|), that export accepts.
 EXPORT_TOLERANCE = 1e-4
@@ -74,14 +74,18 @@ def example_inputs(cfg: Config, steps: int = 1, num_envs: int = 2,
     return out
 
 
-def export_onnx(source: str | Path, out: str | Path, card: dict[str, Any] | None = None) -> Path:
+def export_onnx(source: str | Path, out: str | Path, card: dict[str, Any] | None = None,
+                shield: bool | None = None) -> Path:
     """Write the acting network of checkpoint ``source`` (a checkpoint, run directory or policy
     file) as an ONNX file at ``out``, with the config, α and model card (the source's card, its
     counters, then ``card``) in its metadata. The file is checked against torch on two steps
-    of an episode before it is renamed into place; nothing is left at ``out`` on failure."""
+    of an episode before it is renamed into place; nothing is left at ``out`` on failure.
+    ``shield`` sets the recorded ``model.action_shield`` (None: the checkpoint's); the shield
+    runs outside the network, on the observations (:mod:`sagmcs.env.shield`)."""
     require("onnx", "onnxscript", "onnxruntime")
     from sagmcs.models import build_model
     cfg, payload = load_checkpoint(source)
+    cfg = with_shield(cfg, shield)
     learner = payload["learner"]
     model = build_model(cfg.model, cfg.env)
     model.load_state_dict(learner["model"])

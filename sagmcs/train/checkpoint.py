@@ -90,15 +90,25 @@ def load_checkpoint(path: str | Path, expect: Config | None = None) -> tuple[Con
     return stored, payload
 
 
-def export_policy(source: str | Path, out: str | Path, card: dict[str, Any] | None = None) -> Path:
+def export_policy(source: str | Path, out: str | Path, card: dict[str, Any] | None = None,
+                  shield: bool | None = None) -> Path:
     """Write the policy of checkpoint ``source`` as a weights-only file: the config, the online
     network's tensors, α and ``card`` (command, commit, evaluation …); no optimiser or replay
-    state. Loadable wherever a checkpoint is (evaluate, compare, render)."""
+    state. Loadable wherever a checkpoint is (evaluate, compare, render). ``shield`` sets the
+    exported config's ``model.action_shield`` (None: the checkpoint's)."""
     cfg, payload = load_checkpoint(source)
+    cfg = with_shield(cfg, shield)
     learner = payload["learner"]
     alpha = learner.get("alpha", cfg.learning.alpha_init)
     return save_policy(out, cfg, learner["model"], float(alpha),
                        {"counters": dict(payload.get("counters", {})), **(card or {})})
+
+
+def with_shield(cfg: Config, shield: bool | None) -> Config:
+    """``cfg`` with ``model.action_shield = shield`` (unchanged for None)."""
+    if shield is None:
+        return cfg
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, action_shield=shield))
 
 
 def save_policy(out: str | Path, cfg: Config, model_state: dict[str, torch.Tensor], alpha: float,

@@ -83,6 +83,18 @@ def test_export_is_weights_only_and_evaluates_like_the_checkpoint(run_dir, tmp_p
     assert (tmp_path / "ep.gif").stat().st_size > 0
 
 
+def test_export_records_the_action_shield_and_the_file_flies_with_it(run_dir, tmp_path):
+    out = tmp_path / "shielded.pt"
+    run("export", "--checkpoint", str(run_dir), "--out", str(out), "--shield", "on")
+    assert torch.load(out, weights_only=True)["config"]["model"]["action_shield"] is True
+    args = ("--episodes", "3", "--seed", "40", "--json")
+    shielded = json.loads(run("evaluate", "--checkpoint", str(out), *args).stdout)
+    by_flag = json.loads(run("evaluate", "--checkpoint", str(run_dir), "--shield", "on",
+                             *args).stdout)
+    assert shielded["policy"].endswith("+shield")
+    assert shielded["rows"][0]["metrics"] == by_flag["rows"][0]["metrics"]
+
+
 def test_export_refuses_a_bad_card(run_dir, tmp_path):
     (tmp_path / "card.json").write_text("[1, 2]")
     proc = run("export", "--checkpoint", str(run_dir), "--out", str(tmp_path / "p.pt"), "--card",
