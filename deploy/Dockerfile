@@ -40,8 +40,11 @@ COPY pyproject.toml README.md LICENSE constraints-cpu.txt ./
 COPY sagmcs ./sagmcs
 COPY services ./services
 COPY proto ./proto
-RUN pip install -c constraints-cpu.txt . \
+# The deploy extra (onnx, onnxscript, onnxruntime): `sagmcs export --format onnx`, ONNX files in
+# evaluate/compare/render and `bench onboard` work in the image too.
+RUN pip install -c constraints-cpu.txt '.[deploy]' \
     && python -c "import os, torch; assert bool(torch.version.cuda) == (os.environ['TORCH_CUDA'] == '1'), torch.__version__" \
+    && python -c "import onnx, onnxruntime, onnxscript" \
     && sagmcs --help > /dev/null
 
 # Non-root user (uid 1000, like the rayproject images); /data holds run directories.

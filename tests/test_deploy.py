@@ -91,8 +91,10 @@ def test_dockerfile_base_install_user_entrypoint_and_ports():
 
     # The project installed with the CPU-torch constraints, after those files were copied in.
     install = [i for i, (op, args) in enumerate(instrs)
-               if op == "RUN" and re.search(r"pip install -c constraints-cpu\.txt \.(\s|$)", args)]
-    assert len(install) == 1, "one RUN with `pip install -c constraints-cpu.txt .`"
+               if op == "RUN" and re.search(r"pip install -c constraints-cpu\.txt '\.\[deploy\]'(\s|$)",
+                                            args)]
+    assert len(install) == 1, "one RUN with `pip install -c constraints-cpu.txt '.[deploy]'`"
+    assert "import onnx, onnxruntime, onnxscript" in instrs[install[0]][1]
     copied = set()
     for op, args in instrs[:install[0]]:
         if op == "COPY":
