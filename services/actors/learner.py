@@ -313,7 +313,7 @@ class LearnerActor:
         peers = [p.train.remote(max_updates, max_seconds, progress) for p in self.peers]
         try:
             out = self._train(started, max_updates, max_seconds, progress)
-            ray.get(peers, timeout=max_seconds + CALL_GRACE_S)
+            out["rank_pids"] = [r["pid"] for r in ray.get(peers, timeout=max_seconds + CALL_GRACE_S)]
         except (RuntimeError, ray.exceptions.RayError) as exc:
             if self.world == 1:
                 raise

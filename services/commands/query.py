@@ -108,7 +108,8 @@ def _print_status(d: dict[str, Any]) -> None:
                              ("pid", "right"), ("restarts", "right")):
             comps.add_column(col, justify=justify)
         for c in d["components"]:
-            comps.add_row(c["name"], ROLES.get(c["name"].split("-")[0], ""), c["state"],
+            role = RANK_ROLE if "-rank" in c["name"] else ROLES.get(c["name"].split("-")[0], "")
+            comps.add_row(c["name"], role, c["state"],
                           str(c["pid"] or "-"), str(c["restarts"]))
         con.print(comps)
 
@@ -118,6 +119,7 @@ ROLES = {"api": "answers these queries (gRPC), evaluates on request",
          "evaluator": "scores the learner's weights on schedule",
          "learner": "soft-Q updates, publishes weights", "shard": "replay shard",
          "rollout": "acts in its envs"}
+RANK_ROLE = "another rank of the learner group: its share of each batch, gradients averaged"
 
 
 def _print_evaluate(d: dict[str, Any]) -> None:

@@ -47,6 +47,10 @@ class Service:
     def components(self) -> list[Component]:
         return [self.learner, *self.shards, *self.actors, self.evaluator]
 
+    def rows(self) -> list[dict[str, Any]]:
+        """Every component's row, a learner group's other ranks after the learner's."""
+        return [row for c in self.components() for row in c.rows()]
+
     def restarts(self) -> dict[str, int]:
         out = {"rollout": sum(a.restarts for a in self.actors),
                "shard": sum(s.restarts for s in self.shards),
@@ -157,12 +161,13 @@ class Driver:
 
         self.loop.record_training(
             {"policy_lag": list(self.lags), **self.extra(), "final": final,
-             "components": [c.row() for c in self.service.components()]},
+             "components": self.service.rows()},
             before_report=export, actor=actor_index, replay_size=dict(self.replay_size),
             policy_lag_mean=sum(self.lags) / len(self.lags) if self.lags else None,
             restarts=self.service.restarts(), **self.learner_time.row())
 
     def on_train(self, learner: Component, out: dict[str, Any]) -> None:
+        learner.rank_pids = list(out.get("rank_pids", []))
         self.loop.learned(out["updates"], max(out["weights_version"], 0), out["stats"], out["alpha"])
         self.service.version_floor[0] = self.counters.weights_version
         self.lags = (self.lags + list(out["policy_lag"]))[-256:]
@@ -264,7 +269,7 @@ class Driver:
                 pass                    # the learner died after the checkpoint above: it stays
         base = self.loop.result(interrupted)
         return DistributedResult(**vars(base), restarts=self.service.restarts(),
-                                 components=[c.row() for c in self.service.components()])
+                                 components=self.service.rows())
 
     def _final_evaluation(self) -> None:
         for _ in range(2):

@@ -267,8 +267,7 @@ def _endpoints(service: Service, run: RunDir, endpoints: Endpoints, default_host
             from services.api.run_source import RunDirSource
             from services.actors.weights import fetch_weights
             source = RunDirSource(run.path, components=lambda: [
-                {"name": c.name, "state": c.state, "pid": c.pid or 0, "restarts": c.restarts}
-                for c in service.components()],
+                {k: row[k] for k in ("name", "state", "pid", "restarts")} for row in service.rows()],
                 weights=lambda: fetch_weights(service.store, -2, timeout=10.0))  # the latest
             server, ports["grpc_port"] = serve(source, host=host, port=grpc_port,
                                                token=endpoints.token, tls=endpoints.tls)

@@ -40,6 +40,8 @@ class Component:
         """Niceness its process is set to, again whenever a new pid shows (None: Ray's)."""
         self.handle = make()
         self.pid: int | None = None
+        self.rank_pids: list[int] = []
+        """Pids of the processes that live and die with this one (a learner group's other ranks)."""
         self.restarts = 0
         self.failures = 0
         self.recreated = 0
@@ -66,6 +68,7 @@ class Component:
             self.restarts += 1
         self.failures += 1
         self.pid = None
+        self.rank_pids = []
         self.state = "restarting"
         died = isinstance(exc, ray.exceptions.ActorDiedError) and \
             not isinstance(exc, ray.exceptions.ActorUnavailableError)
@@ -88,6 +91,13 @@ class Component:
     def row(self) -> dict[str, Any]:
         return {"name": self.name, "state": self.state, "pid": self.pid or 0,
                 "restarts": self.restarts, "recreated": self.recreated}
+
+    def rows(self) -> list[dict[str, Any]]:
+        """:meth:`row`, then one row per other rank (``learner-rank1`` …: its pid, the group's
+        state and restarts, since the ranks restart together)."""
+        ranks = [{**self.row(), "name": f"{self.name}-rank{r}", "pid": pid}
+                 for r, pid in enumerate(self.rank_pids, start=1)]
+        return [self.row(), *ranks]
 
 
 def stop_after_failure(failed: TaskFailed, learner: Component, counters: Counters,

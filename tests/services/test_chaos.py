@@ -1,7 +1,8 @@
-"""The chaos test (issue 11): a `tiny` run on a real local Ray cluster while the test kills, at
-random moments and repeatedly, rollout actors, replay shards, the evaluator and the learner with
-SIGKILL (their pids from the run's own gRPC status), then stops the driver with SIGTERM and
-resumes the run. Nothing may be lost and nothing may go backwards."""
+"""The chaos test (issue 11): a `tiny` run with a learner group of two (issue 27) on a real local
+Ray cluster while the test kills, at random moments and repeatedly, rollout actors, replay
+shards, the evaluator, the learner (rank 0) and the group's other rank with SIGKILL (their pids
+from the run's own gRPC status), then stops the driver with SIGTERM and resumes the run.
+Nothing may be lost and nothing may go backwards."""
 
 from __future__ import annotations
 
@@ -29,9 +30,9 @@ TOKEN = "chaos-token"
 QUICK = ["env.episode_length=10", "replay.min_size=20", "learning.batch_size=8",
          "eval.episodes=2", "eval.interval_updates=40", "replay.samples_per_insert=1.6",
          "learning.checkpoint_interval_s=2"]
-#: Every kind of component, two of them twice, in an order the seed shuffles.
+#: Every kind of component, three of them twice, in an order the seed shuffles.
 VICTIMS = ["rollout-0", "rollout-1", "shard-0", "shard-1", "evaluator", "learner",
-           "rollout-0", "learner"]
+           "rollout-0", "learner", "learner-rank1", "learner-rank1"]
 BOUND_S = 150          # per phase: a slow cluster start on a loaded 2-core machine fits
 
 
@@ -43,7 +44,7 @@ class Driver:
         env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "SAGMCS_TOKEN": TOKEN}
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "services.cli", "train", "--preset", "tiny", *args,
-             "--run-dir", str(run), "--num-actors", "2", "--num-shards", "2",
+             "--run-dir", str(run), "--num-actors", "2", "--num-shards", "2", "--num-learners", "2",
              "--grpc-port", "0", "--metrics-port", "0", "--json", *extra],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
             start_new_session=True)

@@ -54,6 +54,7 @@ def test_a_killed_rank_takes_the_group_back_to_its_checkpoint(cluster, tmp_path)
         rank0 = comps["learner"]["pid"]
         peers = [pid for pid in learner_ranks() if pid != rank0]
         assert len(peers) == 1, (rank0, learner_ranks())     # the group: rank 0 and one more
+        assert comps["learner-rank1"]["pid"] == peers[0]        # status shows each rank
         killed.update(rank0=rank0, peer=peers[0], updates=row["updates"])
         os.kill(peers[0], signal.SIGKILL)
 
@@ -62,8 +63,10 @@ def test_a_killed_rank_takes_the_group_back_to_its_checkpoint(cluster, tmp_path)
     assert killed, "the run ended before the kill"
     assert result.counters.episodes == 48 and result.counters.updates > killed["updates"]
     assert result.restarts["learner"] == 1 and result.restarts["total"] == 1
-    learner = {c["name"]: c for c in result.components}["learner"]
+    comps = {c["name"]: c for c in result.components}
+    learner, rank1 = comps["learner"], comps["learner-rank1"]
     assert learner["recreated"] == 1 and learner["pid"] not in (0, killed["rank0"])
+    assert rank1["pid"] not in (0, killed["peer"], learner["pid"]) and rank1["restarts"] == 1
     rows = [json.loads(x) for x in (run / "training.jsonl").read_text().splitlines()]
     for key in ("weights_version", "updates"):
         values = [r[key] for r in rows]
