@@ -186,3 +186,23 @@ def helpers():
     h.ref_satellite = ref_satellite
     h.ref_block = ref_block
     return h
+
+
+#: Test files that start a real local Ray cluster (about half the suite's time).
+RAY_CLUSTER_FILES = frozenset({
+    "test_bench_soak.py", "test_bench_system.py", "test_chaos.py", "test_experiment.py",
+    "test_launcher_cli.py", "test_learner_group.py", "test_listening_sockets.py",
+    "test_ray_training.py"})
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_collection_modifyitems(config, items):
+    """`make test` runs on two xdist workers with ``--dist loadgroup``, each group a unit one
+    worker runs: every module is a group (its module fixtures are built once), and the files in
+    :data:`RAY_CLUSTER_FILES` are one group together, put first (after pytest-randomly's
+    shuffle), so that one worker runs the Ray clusters one after another from the start while
+    the other runs the rest — never two clusters sized to the machine at once."""
+    for item in items:
+        ray = item.path.name in RAY_CLUSTER_FILES
+        item.add_marker(pytest.mark.xdist_group("ray-cluster" if ray else item.nodeid.split("::")[0]))
+    items.sort(key=lambda item: item.path.name not in RAY_CLUSTER_FILES)     # stable
