@@ -62,7 +62,7 @@ def bench_onboard(source: str | Path, repeats: int = 1000, warmup: int = 50) -> 
     thread, for checkpoint ``source``; the ONNX file's size and the torch weights' size (MB)."""
     import torch
 
-    from sagmcs.deploy.onnx_export import ActingNetwork, example_inputs, onnx_model, require
+    from sagmcs.deploy.onnx_export import acting_network, example_inputs, onnx_model, require
     from sagmcs.deploy.onnx_policy import OnnxNetwork, session_for
     from sagmcs.models import build_model
     from sagmcs.train.checkpoint import load_checkpoint
@@ -71,7 +71,7 @@ def bench_onboard(source: str | Path, repeats: int = 1000, warmup: int = 50) -> 
     cfg, payload = load_checkpoint(source)
     model = build_model(cfg.model, cfg.env)
     model.load_state_dict(payload["learner"]["model"])
-    wrapper = ActingNetwork(model)
+    wrapper = acting_network(model, cfg)          # shielded as the checkpoint says
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:

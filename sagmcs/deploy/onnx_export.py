@@ -34,6 +34,7 @@ from torch import Tensor, nn
 
 from sagmcs.config import Config
 from sagmcs.deploy import INPUT_NAMES, ONNX_FORMAT, SIZE_FREE, OnnxError, require  # noqa: F401
+from sagmcs.env.shield import BLOCKED_Q, Dynamics, mask_blocked, safe_moves
 from sagmcs.files import atomic_write
 from sagmcs.train.checkpoint import load_checkpoint, with_shield
 
@@ -42,19 +43,29 @@ EXPORT_TOLERANCE = 1e-4
 
 
 class ActingNetwork(nn.Module):
-    """The acting forward pass with explicit tensor arguments: (q or logits, new hidden)."""
+    """The acting forward pass with explicit tensor arguments: (q or logits, new hidden). With
+    ``shield`` (the env's :class:`~sagmcs.env.shield.Dynamics`) the output's blocked actions
+    are masked in the graph (:func:`~sagmcs.env.shield.safe_moves`)."""
 
-    def __init__(self, model: nn.Module):
+    def __init__(self, model: nn.Module, shield: Dynamics | None = None):
         super().__init__()
         self.model = model.eval()
         self.recurrent = bool(getattr(model, "hidden_size", 0))
+        self.shield = shield
 
     def forward(self, local: Tensor, satellite: Tensor, satellite_cell: Tensor, self_obs: Tensor,
                 adjacency: Tensor, hidden: Tensor | None = None):
         inp = {"local": local, "satellite": satellite, "satellite_cell": satellite_cell,
                "self": self_obs, "adjacency": adjacency}
         out, new_hidden = self.model(inp, hidden)
+        if self.shield is not None:
+            out = mask_blocked(out, safe_moves(local, self_obs, self.shield))
         return (out, new_hidden) if self.recurrent else out
+
+
+def acting_network(model: nn.Module, cfg: Config) -> ActingNetwork:
+    """``model``'s :class:`ActingNetwork`, shielded when ``cfg.model.action_shield``."""
+    return ActingNetwork(model, Dynamics.of(cfg.env) if cfg.model.action_shield else None)
 
 
 def example_inputs(cfg: Config, steps: int = 1, num_envs: int = 2,
@@ -94,7 +105,7 @@ def export_onnx(source: str | Path, out: str | Path, card: dict[str, Any] | None
     proto = onnx_model(model, cfg, float(learner.get("alpha", cfg.learning.alpha_init)),
                        full_card)
     data = proto.SerializeToString()
-    check_against_torch(ActingNetwork(model), data, cfg)
+    check_against_torch(acting_network(model, cfg), data, cfg)
     return atomic_write(out, lambda f: f.write(data))
 
 
@@ -102,7 +113,7 @@ def onnx_model(model: nn.Module, cfg: Config, alpha: float, card: dict[str, Any]
     """The ``onnx.ModelProto`` of ``model``'s acting network, with the metadata."""
     import onnx
     from torch.export import Dim
-    wrapper = ActingNetwork(model)
+    wrapper = acting_network(model, cfg)
     # Example sizes: two different values >= 2, so that neither axis is specialised or merged.
     trace_cfg = cfg if cfg.env.num_uavs >= 3 else replace(cfg, env=replace(cfg.env, num_uavs=3))
     args = tuple(torch.from_numpy(a) for a in example_inputs(trace_cfg)[0])
@@ -163,8 +174,12 @@ def check_against_torch(wrapper: ActingNetwork, data: bytes, cfg: Config, steps:
             out = wrapper(*tensors, hidden) if wrapper.recurrent else wrapper(*tensors)
         q, hidden = out if wrapper.recurrent else (out, None)
         q_ort, hidden_ort = network.run(arrays, hidden_ort)
-        worst = max(worst, float(np.abs(q_ort - q.numpy()).max()
-                                 / max(1.0, float(q.abs().max()))))
+        if not np.array_equal(q_ort <= BLOCKED_Q, q.numpy() <= BLOCKED_Q):
+            raise OnnxError("onnx: the exported action shield blocks other actions than torch's: "
+                            "not written")
+        kept = q.numpy() > BLOCKED_Q                   # the scale of the actions not blocked
+        worst = max(worst, float(np.abs(q_ort - q.numpy())[kept].max()
+                                 / max(1.0, float(np.abs(q.numpy()[kept]).max()))))
     if not worst <= EXPORT_TOLERANCE:
         raise OnnxError(f"onnx: the exported network differs from torch by {worst:.2g} "
                         f"(relative; at most {EXPORT_TOLERANCE:g} accepted): not written")

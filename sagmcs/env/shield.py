@@ -8,48 +8,76 @@ observation alone, which actions would hit something: the shield removes those a
 acting (exploration included) and from the learner's bootstrap targets. Where every action would
 collide (rare: flying fast at a wall) nothing is removed.
 
-    allowed = allowed_actions(cfg.env, obs)        # (E, U, 17) bool
+    allowed = allowed_actions(cfg.env, obs)        # (E, U, 17) bool, from numpy observations
     q = mask_blocked(q, allowed)                   # blocked actions' Q → a large negative value
+
+:func:`safe_moves` is the same on tensors (float64 inside, as the env's dynamics): the ONNX
+export puts it into the exported graph, so an exported shielded policy masks its own output.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
+from torch import Tensor
 
 from sagmcs.config import EnvConfig
-from sagmcs.env.physics import NUM_ACTIONS, integrate
+from sagmcs.env.physics import ACTION_DIRECTION, ACTION_THRUST
 
 #: The value a blocked action's Q takes: exp(Q/α) underflows to 0 and it never wins an argmax,
 #: while entropies and log-sum-exps stay finite (no inf − inf).
 BLOCKED_Q = -1e9
 
-_ACTIONS = np.arange(NUM_ACTIONS)
+
+@dataclass(frozen=True)
+class Dynamics:
+    """What the shield needs of the env's flight model (DESIGN §1.2), in cells and steps."""
+
+    map_size: float
+    speed_limit: float
+    accel: float
+    drag: float
+
+    @classmethod
+    def of(cls, cfg: EnvConfig) -> "Dynamics":
+        return cls(float(cfg.map_size), float(cfg.speed_limit), float(cfg.accel), float(cfg.drag))
+
+
+def safe_moves(local: Tensor, own: Tensor, dyn: Dynamics) -> Tensor:
+    """(…, 17) bool: True where the action's move stays on the map and off obstacles, as the
+    UAV's own observation shows (``local`` (…, 3, S, S), ``own`` its self features (…, F), any
+    leading shape). Rows where no action is safe are all True."""
+    xy = own[..., 0:2].double() * dyn.map_size
+    v = own[..., 2:4].double() * dyn.speed_limit
+    thrust = torch.from_numpy(ACTION_THRUST[:, None] * dyn.accel * ACTION_DIRECTION)    # (17, 2)
+    v_new = (1.0 - dyn.drag) * v[..., None, :] + thrust
+    speed = torch.sqrt((v_new * v_new).sum(-1, keepdim=True))
+    v_new = torch.where(speed > dyn.speed_limit,
+                        v_new * (dyn.speed_limit / torch.clamp(speed, min=1e-12)), v_new)
+    disp = 0.5 * (v[..., None, :] + v_new)
+    S = local.shape[-1]
+    R = S // 2
+    obstacle = (local[..., 1, :, :] > 0).flatten(-2)                                 # (…, S·S)
+    centre = torch.floor(xy)[..., None, :]
+    safe = None
+    for fraction in (1.0, 0.5):
+        offset = torch.clamp(torch.floor(xy[..., None, :] + fraction * disp) - centre + R, 0, S - 1)
+        offset = offset.long()
+        hit = torch.gather(obstacle, -1, offset[..., 0] * S + offset[..., 1])
+        safe = ~hit if safe is None else safe & ~hit
+    return safe | ~safe.any(-1, keepdim=True)
 
 
 def allowed_actions(cfg: EnvConfig, obs: dict[str, np.ndarray]) -> np.ndarray:
-    """(…, 17) bool: True where the action's move stays on the map and off obstacles, as the
-    UAV's own observation shows (``obs["local"]`` (…, 3, S, S) and ``obs["self"]`` (…, F), any
-    leading shape). Rows where no action is safe are all True."""
-    local, own = np.asarray(obs["local"]), np.asarray(obs["self"])
-    lead = own.shape[:-1]
-    S = local.shape[-1]
-    R = S // 2
-    xy = own[..., 0:2].astype(np.float64) * cfg.map_size
-    v = own[..., 2:4].astype(np.float64) * cfg.speed_limit
-    _, disp = integrate(cfg, v[..., None, :], np.broadcast_to(_ACTIONS, lead + (NUM_ACTIONS,)))
-    centre = np.floor(xy)[..., None, :]
-    obstacle = local[..., 1, :, :].reshape(lead + (S * S,)) > 0
-    safe = np.ones(lead + (NUM_ACTIONS,), dtype=bool)
-    for fraction in (1.0, 0.5):
-        point = xy[..., None, :] + fraction * disp
-        offset = np.clip(np.floor(point) - centre + R, 0, S - 1).astype(np.int64)
-        flat = offset[..., 0] * S + offset[..., 1]
-        safe &= ~np.take_along_axis(obstacle, flat, axis=-1)
-    return safe | ~safe.any(-1, keepdims=True)
+    """:func:`safe_moves` of a numpy observation dict (``obs["local"]``, ``obs["self"]``)."""
+    local = torch.from_numpy(np.ascontiguousarray(obs["local"]))
+    own = torch.from_numpy(np.ascontiguousarray(obs["self"]))
+    return safe_moves(local, own, Dynamics.of(cfg)).numpy()
 
 
-def mask_blocked(q: torch.Tensor, allowed: np.ndarray | torch.Tensor | None) -> torch.Tensor:
+def mask_blocked(q: Tensor, allowed: np.ndarray | Tensor | None) -> Tensor:
     """``q`` (…, 17) with the blocked actions' values set to :data:`BLOCKED_Q`; ``allowed`` None
     leaves it as it is."""
     if allowed is None:
@@ -58,4 +86,4 @@ def mask_blocked(q: torch.Tensor, allowed: np.ndarray | torch.Tensor | None) -> 
     return torch.where(allowed, q, torch.full((), BLOCKED_Q, dtype=q.dtype, device=q.device))
 
 
-__all__ = ["BLOCKED_Q", "allowed_actions", "mask_blocked"]
+__all__ = ["BLOCKED_Q", "Dynamics", "allowed_actions", "mask_blocked", "safe_moves"]

@@ -140,3 +140,33 @@ def test_a_file_that_is_not_a_sagmcs_policy_is_refused_with_one_line(tmp_path):
         with pytest.raises(OnnxError, match=message) as info:
             OnnxPolicy(tmp_path / name)
         assert len(str(info.value).splitlines()) == 1
+
+
+def test_a_shielded_export_masks_in_its_graph_exactly_what_the_shield_blocks(tmp_path):
+    """model.action_shield: the exported graph computes the shield from its own inputs, so the
+    file's q holds BLOCKED_Q exactly where :func:`allowed_actions` says no, and the torch
+    model's values elsewhere (on a swarm size it was not exported with, too)."""
+    require_deploy_extra()
+    from sagmcs.deploy.onnx_export import export_onnx
+    from sagmcs.deploy.onnx_policy import OnnxPolicy
+    from sagmcs.env.batched import SagMcsEnv
+    from sagmcs.env.shield import BLOCKED_Q, allowed_actions
+    from sagmcs.models import obs_to_torch
+    cfg, model, source = tiny_policy(tmp_path / "shielded.pt", overrides=("model.action_shield=true",))
+    network = OnnxPolicy(export_onnx(source, tmp_path / "shielded.onnx")).network
+    rng, blocked = np.random.default_rng(0), 0
+    for num_uavs in (cfg.env.num_uavs, cfg.env.num_uavs + 3):
+        env = SagMcsEnv(replace(cfg.env, num_uavs=num_uavs), cfg.reward, num_envs=16, seed=2)
+        obs, info = env.reset()
+        hidden = None
+        for _ in range(cfg.env.episode_length - 1):
+            inp = obs_to_torch(obs, info["adjacency"])
+            with torch.no_grad():
+                q, _ = model(inp, None)
+            q_onnx, hidden = network.run([inp[name].numpy() for name in INPUT_NAMES[:5]], None)
+            allowed = allowed_actions(cfg.env, obs)
+            np.testing.assert_array_equal(q_onnx <= BLOCKED_Q, ~allowed)
+            assert np.abs(q_onnx - q.numpy())[allowed].max() < 1e-4
+            blocked += int((~allowed).sum())
+            obs, _, _, _, info = env.step(rng.integers(0, 17, (16, num_uavs)))
+    assert blocked > 50
