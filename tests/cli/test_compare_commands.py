@@ -103,9 +103,9 @@ def test_export_refuses_a_bad_card(run_dir, tmp_path):
 
 
 #: Each shipped policy and what its card claims over greedy, checked on 8 other held-out worlds
-#: (small: more reward, fewer drained UAV-steps; paper-cpu: more CFE and more reward, and with
+#: (small: more CFE and reward, fewer collisions; paper-cpu: more CFE and more reward, and with
 #: its action shield fewer collisions).
-SHIPPED = [("small", "small-ms-sdrgn.pt", {"reward": 1, "drained_share": -1}),
+SHIPPED = [("small", "small-ms-sdrgn.pt", {"cfe": 1, "reward": 1, "collisions": -1}),
            ("paper-cpu", "paper-cpu-ms-sdrgn.pt", {"cfe": 1, "reward": 1, "collisions": -1})]
 
 

@@ -47,9 +47,11 @@ def torch_against_onnx(cfg, model, path, num_envs: int, num_uavs: int, steps: in
                        seed: int = 3) -> tuple[float, float]:
     """Plays ``steps`` steps of real episodes with the torch model's greedy actions, runs the
     ONNX file on every recorded observation with its own hidden state carried from its own
-    outputs, and returns (max |Δq|, max |Δhidden|)."""
+    outputs, and returns (max |Δq|, max |Δhidden|). A shielded policy's torch q is masked as
+    its actor masks it (the file does it in its graph)."""
     from sagmcs.deploy.onnx_policy import OnnxPolicy
     from sagmcs.env.batched import SagMcsEnv
+    from sagmcs.env.shield import allowed_actions, mask_blocked
     from sagmcs.models import obs_to_torch
     network = OnnxPolicy(path).network
     env = SagMcsEnv(replace(cfg.env, num_uavs=num_uavs), cfg.reward, num_envs=num_envs,
@@ -61,6 +63,8 @@ def torch_against_onnx(cfg, model, path, num_envs: int, num_uavs: int, steps: in
         inp = obs_to_torch(obs, info["adjacency"])
         with torch.no_grad():
             q, hidden = model(inp, hidden)
+        if cfg.model.action_shield:
+            q = mask_blocked(q, allowed_actions(env.cfg, obs))
         q_onnx, hidden_onnx = network.run([inp[name].numpy() for name in INPUT_NAMES[:5]],
                                           hidden_onnx)
         assert q_onnx.shape == (num_envs, num_uavs, 17)
