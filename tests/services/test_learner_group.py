@@ -33,12 +33,16 @@ def cluster():
 
 
 def learner_ranks() -> list[int]:
-    """Pids of this machine's learner actor processes (Ray titles them after the class)."""
+    """Pids of the learner actor processes of this test's cluster (Ray titles them after the
+    class; the local cluster's processes descend from this one, another test's do not)."""
     out = []
-    for p in psutil.process_iter(["pid", "cmdline"]):
-        cmdline = p.info["cmdline"] or []
+    for p in psutil.Process().children(recursive=True):
+        try:
+            cmdline = p.cmdline()
+        except psutil.Error:
+            continue
         if cmdline and cmdline[0].startswith("ray::LearnerActor"):
-            out.append(p.info["pid"])
+            out.append(p.pid)
     return out
 
 
