@@ -29,8 +29,8 @@ env-demo: $(STAMP)
 	$(BIN)/sagmcs env rollout --preset paper --policy greedy --episodes 8 --render out/env-demo.gif
 
 # Tests run in a shuffled order (pytest-randomly) that TEST_SEED fixes: `make test TEST_SEED=2`
-# runs another order; each must pass. Two xdist workers (TEST_WORKERS=0: one process), each
-# starting on one of the two groups of Ray-cluster tests, the other modules filling in behind
+# runs another order; each must pass. Two xdist workers (TEST_WORKERS=0: one process): the
+# Ray-cluster tests run one after another on one of them, the rest on the other
 # (tests/conftest.py, pytest_collection_modifyitems).
 TEST_SEED ?= 1
 TEST_WORKERS ?= 2

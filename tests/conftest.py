@@ -188,22 +188,23 @@ def helpers():
     return h
 
 
-#: Test files that start real local Ray clusters (most of the suite's time), in two groups of
-#: about the same length (measured: 390 and 430 s on 2 cores).
-RAY_CLUSTER_GROUPS = {
-    "test_launcher_cli.py": "ray-a", "test_chaos.py": "ray-a", "test_listening_sockets.py": "ray-a",
-    "test_ray_training.py": "ray-b", "test_experiment.py": "ray-b", "test_bench_system.py": "ray-b",
-    "test_bench_soak.py": "ray-b", "test_learner_group.py": "ray-b"}
+#: Test files that start a real local Ray cluster (most of the suite's time).
+RAY_CLUSTER_FILES = frozenset({
+    "test_bench_soak.py", "test_bench_system.py", "test_chaos.py", "test_experiment.py",
+    "test_launcher_cli.py", "test_learner_group.py", "test_listening_sockets.py",
+    "test_ray_training.py"})
 
 
 @pytest.hookimpl(trylast=True)
 def pytest_collection_modifyitems(config, items):
     """`make test` runs on two xdist workers with ``--dist loadgroup``, each group a unit that
     one worker runs: every module is a group (its module fixtures are built once), and the files
-    of :data:`RAY_CLUSTER_GROUPS` form two groups, put first (after pytest-randomly's shuffle),
-    so that each worker starts on one of them (at most two clusters at once; the tests are
-    mostly waiting, not computing) and the other modules fill in behind."""
+    of :data:`RAY_CLUSTER_FILES` are one group together, put first (after pytest-randomly's
+    shuffle), so that one worker runs the Ray clusters one after another from the start while
+    the other runs the rest: never two clusters at once. (Two Ray groups side by side were
+    measured too: 800 s against 885 s, with the chaos test 156 s instead of 118; one cluster at a
+    time is the regime the Ray tests' bounds were written for.)"""
     for item in items:
-        group = RAY_CLUSTER_GROUPS.get(item.path.name, item.nodeid.split("::")[0])
-        item.add_marker(pytest.mark.xdist_group(group))
-    items.sort(key=lambda item: item.path.name not in RAY_CLUSTER_GROUPS)     # stable
+        ray = item.path.name in RAY_CLUSTER_FILES
+        item.add_marker(pytest.mark.xdist_group("ray-cluster" if ray else item.nodeid.split("::")[0]))
+    items.sort(key=lambda item: item.path.name not in RAY_CLUSTER_FILES)     # stable
