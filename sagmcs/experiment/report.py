@@ -118,6 +118,14 @@ def _cell(m: dict[str, Any], p_key: str = "p_vs_first") -> str:
     return text if p is None else f"{text}, p {p:.2g}"
 
 
+def _interval(stat: dict[str, Any], fmt: str) -> str:
+    """``[low, high]`` of a seed statistic; one seed has none (NaN in the JSON): said so."""
+    low, high = stat["ci95"]
+    if np.isnan(low) or np.isnan(high):
+        return "(one seed: no interval)"
+    return f"[{low:{fmt}}, {high:{fmt}}]"
+
+
 def to_markdown(report: dict[str, Any]) -> str:
     """report.md: the tables (ours, then the paper's), per-seed means and the trial states."""
     lines = [f"# {report['title']}", "",
@@ -144,9 +152,8 @@ def to_markdown(report: dict[str, Any]) -> str:
                       "| variant | seeds | CFE IQM | reward IQM |", "|---|---|---|---|"]
             for label, cells in table["across_seeds"].items():
                 cfe, reward = cells["cfe"], cells["reward"]
-                lines.append(f"| {label} | {cfe['n']} | {cfe['iqm']:.3f} [{cfe['ci95'][0]:.3f}, "
-                             f"{cfe['ci95'][1]:.3f}] | {reward['iqm']:.0f} "
-                             f"[{reward['ci95'][0]:.0f}, {reward['ci95'][1]:.0f}] |")
+                lines.append(f"| {label} | {cfe['n']} | {cfe['iqm']:.3f} {_interval(cfe, '.3f')} | "
+                             f"{reward['iqm']:.0f} {_interval(reward, '.0f')} |")
         lines.append("")
     if report.get("paper"):
         names = sorted({k for row in report["paper"].values() for k in row},

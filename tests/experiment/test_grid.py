@@ -115,6 +115,8 @@ def test_pooled_statistics_match_scipy():
     assert across["seeds"] == pytest.approx([a0["cfe"].mean(), a1["cfe"].mean()])
     assert across["iqm"] == pytest.approx(np.mean(across["seeds"]))   # 2 seeds: nothing trimmed
     assert "Across training seeds" in to_markdown(report) and "| A | 2 |" in to_markdown(report)
+    assert "nan" not in to_markdown(report)                  # B has one seed: no interval, said so
+    assert "| B | 1 | " in to_markdown(report) and "(one seed: no interval)" in to_markdown(report)
 
 
 def test_seed_statistics_are_the_iqm_and_a_bootstrap_interval_over_seeds():
