@@ -51,10 +51,11 @@ def _policies(args):
         raise UsageError("compare: give --preset (or --config) when comparing reference policies only")
     out, taken = [], set()
     for path, stored, _ in loaded:
+        # the shield acts on the network's output: one load serves every --shield variant
+        _, payload = load_policy(path, expect=replace(base, model=stored.model))
         for shield in SHIELD_CHOICES[args.shield]:
             model = stored.model if shield is None else replace(stored.model, action_shield=shield)
             cfg = replace(base, model=model, learning=stored.learning)
-            _, payload = load_policy(path, expect=cfg)
             label = _label(path, taken, " +shield" if shield else "")
             taken.add(label)
             out.append((label, cfg, payload, None))

@@ -91,8 +91,8 @@ def export_onnx(source: str | Path, out: str | Path, card: dict[str, Any] | None
     file) as an ONNX file at ``out``, with the config, α and model card (the source's card, its
     counters, then ``card``) in its metadata. The file is checked against torch on two steps
     of an episode before it is renamed into place; nothing is left at ``out`` on failure.
-    ``shield`` sets the recorded ``model.action_shield`` (None: the checkpoint's); the shield
-    runs outside the network, on the observations (:mod:`sagmcs.env.shield`)."""
+    ``shield`` sets the recorded ``model.action_shield`` (None: the checkpoint's); when it is
+    on, the graph masks the blocked actions itself (:class:`ActingNetwork`)."""
     require("onnx", "onnxscript", "onnxruntime")
     from sagmcs.models import build_model
     cfg, payload = load_checkpoint(source)
