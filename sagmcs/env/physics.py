@@ -17,14 +17,24 @@ ACTION_DIRECTION = np.concatenate([[[0.0, 0.0]], np.stack([np.cos(_angles), np.s
 ACTION_DIRECTION[np.abs(ACTION_DIRECTION) < 1e-12] = 0.0
 
 
+def thrust(accel: float, actions) -> np.ndarray:
+    """The thrust vector (…, 2) of each action, in cells per step²."""
+    return (ACTION_THRUST[actions] * accel)[..., None] * ACTION_DIRECTION[actions]
+
+
+def fly(v, thrust, drag: float, speed_limit: float):
+    """(v', displacement) of one step from velocity ``v`` and ``thrust`` (…, 2): drag, thrust, the
+    speed clamped to the limit, uniform acceleration. Only arithmetic, so it runs on numpy arrays
+    and torch tensors alike (the action shield flies the 17 moves in torch)."""
+    v_new = (1.0 - drag) * v + thrust
+    speed = (v_new * v_new).sum(-1, keepdims=True) ** 0.5
+    v_new = v_new * (speed_limit / speed.clip(min=speed_limit))     # × 1 below the limit
+    return v_new, 0.5 * (v + v_new)
+
+
 def integrate(cfg: EnvConfig, v: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Velocity after the action and the displacement over the step (uniform acceleration)."""
-    thrust = (ACTION_THRUST[actions] * cfg.accel)[..., None] * ACTION_DIRECTION[actions]
-    v_new = (1.0 - cfg.drag) * v + thrust
-    speed = np.sqrt((v_new * v_new).sum(-1, keepdims=True))
-    limit = cfg.speed_limit
-    v_new = np.where(speed > limit, v_new * (limit / np.maximum(speed, 1e-12)), v_new)
-    return v_new, 0.5 * (v + v_new)
+    return fly(v, thrust(cfg.accel, actions), cfg.drag, cfg.speed_limit)
 
 
 def blocked(grid: np.ndarray, points: np.ndarray) -> np.ndarray:

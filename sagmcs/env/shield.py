@@ -24,7 +24,7 @@ import torch
 from torch import Tensor
 
 from sagmcs.config import EnvConfig
-from sagmcs.env.physics import ACTION_DIRECTION, ACTION_THRUST
+from sagmcs.env.physics import NUM_ACTIONS, fly, thrust
 
 #: The value a blocked action's Q takes: exp(Q/α) underflows to 0 and it never wins an argmax,
 #: while entropies and log-sum-exps stay finite (no inf − inf).
@@ -51,12 +51,8 @@ def safe_moves(local: Tensor, own: Tensor, dyn: Dynamics) -> Tensor:
     leading shape). Rows where no action is safe are all True."""
     xy = own[..., 0:2].double() * dyn.map_size
     v = own[..., 2:4].double() * dyn.speed_limit
-    thrust = torch.from_numpy(ACTION_THRUST[:, None] * dyn.accel * ACTION_DIRECTION)    # (17, 2)
-    v_new = (1.0 - dyn.drag) * v[..., None, :] + thrust
-    speed = torch.sqrt((v_new * v_new).sum(-1, keepdim=True))
-    v_new = torch.where(speed > dyn.speed_limit,
-                        v_new * (dyn.speed_limit / torch.clamp(speed, min=1e-12)), v_new)
-    disp = 0.5 * (v[..., None, :] + v_new)
+    thrusts = torch.from_numpy(thrust(dyn.accel, np.arange(NUM_ACTIONS)))         # (17, 2)
+    _, disp = fly(v[..., None, :], thrusts, dyn.drag, dyn.speed_limit)
     S = local.shape[-1]
     R = S // 2
     obstacle = (local[..., 1, :, :] > 0).flatten(-2)                                 # (…, S·S)
