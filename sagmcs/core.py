@@ -65,6 +65,11 @@ class Learner(abc.ABC):
     def policy_weights(self) -> dict[str, Any]:
         """A copy of the acting network's weights."""
 
+    def evaluation_weights(self) -> dict[str, Any]:
+        """A copy of the weights evaluations score and checkpoints keep as the policy: the acting
+        network's, unless the learner averages them (``learning.policy_average``)."""
+        return self.policy_weights()
+
     @abc.abstractmethod
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to resume: networks, target, optimisers, temperature, counters."""

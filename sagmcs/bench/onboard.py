@@ -65,12 +65,12 @@ def bench_onboard(source: str | Path, repeats: int = 1000, warmup: int = 50) -> 
     from sagmcs.deploy.onnx_export import acting_network, example_inputs, onnx_model, require
     from sagmcs.deploy.onnx_policy import OnnxNetwork, session_for
     from sagmcs.models import build_model
-    from sagmcs.train.checkpoint import load_checkpoint
+    from sagmcs.train.checkpoint import load_checkpoint, policy_state
     require("onnx", "onnxscript", "onnxruntime")
     import onnxruntime
     cfg, payload = load_checkpoint(source)
     model = build_model(cfg.model, cfg.env)
-    model.load_state_dict(payload["learner"]["model"])
+    model.load_state_dict(policy_state(payload))
     wrapper = acting_network(model, cfg)          # shielded as the checkpoint says
     threads = torch.get_num_threads()
     torch.set_num_threads(1)

@@ -215,6 +215,12 @@ class LearningConfig:
     """Joint transitions (one env step, all agents) per update."""
     target_update_interval: int = 20
     """Hard target copy every this many updates."""
+    policy_average: float = 0.0
+    """Decay of an exponential moving average of the online network's weights, taken after every
+    update (Polyak averaging of the policy, ``torch.optim.swa_utils``): the averaged network is
+    what evaluations score, ``best.pt`` keeps and a checkpoint's policy is (evaluate, compare,
+    export); acting and the Q-targets keep the online weights. 0 = no average; 0.999 averages
+    over about the last 1,000 updates."""
     episodes: int = 50_000
     """Training length in episodes."""
     checkpoint_interval_s: float = 120.0

@@ -110,6 +110,8 @@ def validate(cfg: Config) -> None:
                  "epsilon_decay_fraction", "explore_to_station_below", "demo_margin_below",
                  "lr_final_fraction"):
         _fraction(ln, "learning", name)
+    _check(0.0 <= ln.policy_average < 1.0, "learning.policy_average",
+           f"must be in [0, 1) (0 = no average), got {ln.policy_average}")
     _check(0.0 <= ln.demo_fraction < 1.0, "learning.demo_fraction",
            f"must be in [0, 1), got {ln.demo_fraction}")
     _positive(ln, "learning", "demo_margin", strict=False)

@@ -36,7 +36,7 @@ from sagmcs.config import Config
 from sagmcs.deploy import INPUT_NAMES, ONNX_FORMAT, SIZE_FREE, OnnxError, require  # noqa: F401
 from sagmcs.env.shield import BLOCKED_Q, Dynamics, mask_blocked, safe_moves
 from sagmcs.files import atomic_write
-from sagmcs.train.checkpoint import load_checkpoint, with_shield
+from sagmcs.train.checkpoint import load_checkpoint, policy_state, with_shield
 
 #: Largest |Δ| between torch and onnxruntime, relative to max(1, |q|), that export accepts.
 EXPORT_TOLERANCE = 1e-4
@@ -99,7 +99,7 @@ def export_onnx(source: str | Path, out: str | Path, card: dict[str, Any] | None
     cfg = with_shield(cfg, shield)
     learner = payload["learner"]
     model = build_model(cfg.model, cfg.env)
-    model.load_state_dict(learner["model"])
+    model.load_state_dict(policy_state(payload))
     full_card = {**dict(payload.get("card", {})), "counters": dict(payload.get("counters", {})),
                  **(card or {})}
     proto = onnx_model(model, cfg, float(learner.get("alpha", cfg.learning.alpha_init)),

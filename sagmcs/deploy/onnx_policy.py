@@ -130,7 +130,8 @@ def evaluate_loaded(cfg: Config, payload: dict[str, Any], episodes: int, seed: i
     alpha = float(learner.get("alpha", 0.1))
     if "onnx" not in payload:
         from sagmcs.train.builder import evaluate_network
-        return evaluate_network(cfg, learner["model"], alpha, episodes, seed, dropout=dropout,
+        from sagmcs.train.checkpoint import policy_state
+        return evaluate_network(cfg, policy_state(payload), alpha, episodes, seed, dropout=dropout,
                                 recorder_factory=recorder_factory, on_step=on_step)
     from sagmcs.learning.actor import NetworkActor
     from sagmcs.rollout import evaluate_policy

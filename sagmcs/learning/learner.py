@@ -21,6 +21,7 @@ from sagmcs.env.physics import NUM_ACTIONS
 from sagmcs.env.shield import allowed_actions, mask_blocked
 from sagmcs.learning import losses
 from sagmcs.learning.allocator import keep_freed_memory
+from sagmcs.learning.average import PolicyAverage
 from sagmcs.learning.group import average_gradient, data_parallel, group_size
 from sagmcs.models import build_model, obs_to_torch
 
@@ -166,6 +167,7 @@ class QLearner(Learner):
         # in a learner group: gradients averaged over the ranks, rank 0's initial weights
         self.online = data_parallel(self.model)
         self.target = copy.deepcopy(self.model).requires_grad_(False)
+        self.average = PolicyAverage.of(cfg, self.model)
         self.optimizer = adam(self.model.parameters(), ln.lr)
         self.alpha = torch.nn.Parameter(torch.tensor(float(ln.alpha_init), device=self.device))
         self.alpha_optimizer = torch.optim.Adam([self.alpha], lr=ln.alpha_lr)
@@ -220,6 +222,8 @@ class QLearner(Learner):
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), GRAD_CLIP)
         self.optimizer.step()
+        if self.average is not None:
+            self.average.update(self.model)
 
         mean_entropy = losses.entropy(mask_blocked(q.detach(), allowed) / alpha).mean()
         if self.soft:
@@ -259,10 +263,14 @@ class QLearner(Learner):
     def policy_weights(self) -> dict[str, torch.Tensor]:
         return _cpu_copy(self.model)
 
+    def evaluation_weights(self) -> dict[str, torch.Tensor]:
+        return self.policy_weights() if self.average is None else self.average.weights()
+
     def state_dict(self) -> dict[str, Any]:
-        return {"model": self.model.state_dict(), "target": self.target.state_dict(),
-                "optimizer": self.optimizer.state_dict(), "alpha": self.alpha.detach().clone(),
-                "alpha_optimizer": self.alpha_optimizer.state_dict(), "updates": self.updates}
+        state = {"model": self.model.state_dict(), "target": self.target.state_dict(),
+                 "optimizer": self.optimizer.state_dict(), "alpha": self.alpha.detach().clone(),
+                 "alpha_optimizer": self.alpha_optimizer.state_dict(), "updates": self.updates}
+        return state if self.average is None else {**state, **self.average.state_dict()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.model.load_state_dict(state["model"])
@@ -272,6 +280,8 @@ class QLearner(Learner):
             self.alpha.copy_(state["alpha"])
         self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
         self.updates = int(state["updates"])
+        if self.average is not None:
+            self.average.load_state_dict(state)
 
     @property
     def temperature(self) -> float:
@@ -297,6 +307,7 @@ class MaacLearner(Learner):
         self.precision = resolve_precision(ln.precision, self.device)
         self.model = build_model(cfg.model, cfg.env).to(self.device)
         self.target = copy.deepcopy(self.model).requires_grad_(False)
+        self.average = PolicyAverage.of(cfg, self.model)
         self.optimizer = adam(self.model.parameters(), ln.lr)
         self.alpha_value = float(ln.alpha_init)
         self.updates = 0
@@ -326,6 +337,8 @@ class MaacLearner(Learner):
         (critic_loss + actor_loss).backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), GRAD_CLIP)
         self.optimizer.step()
+        if self.average is not None:
+            self.average.update(self.model)
         self.updates += 1
         if self.updates % ln.target_update_interval == 0:
             self.target.load_state_dict(self.model.state_dict())
@@ -336,15 +349,21 @@ class MaacLearner(Learner):
     def policy_weights(self) -> dict[str, torch.Tensor]:
         return _cpu_copy(self.model)
 
+    def evaluation_weights(self) -> dict[str, torch.Tensor]:
+        return self.policy_weights() if self.average is None else self.average.weights()
+
     def state_dict(self) -> dict[str, Any]:
-        return {"model": self.model.state_dict(), "target": self.target.state_dict(),
-                "optimizer": self.optimizer.state_dict(), "updates": self.updates}
+        state = {"model": self.model.state_dict(), "target": self.target.state_dict(),
+                 "optimizer": self.optimizer.state_dict(), "updates": self.updates}
+        return state if self.average is None else {**state, **self.average.state_dict()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.model.load_state_dict(state["model"])
         self.target.load_state_dict(state["target"])
         load_optimizer(self.optimizer, state["optimizer"])
         self.updates = int(state["updates"])
+        if self.average is not None:
+            self.average.load_state_dict(state)
 
     @property
     def temperature(self) -> float:

@@ -90,17 +90,24 @@ def load_checkpoint(path: str | Path, expect: Config | None = None) -> tuple[Con
     return stored, payload
 
 
+def policy_state(payload: dict[str, Any]) -> dict[str, torch.Tensor]:
+    """The network weights a loaded checkpoint flies as its policy: the averaged ones where the
+    run averaged its policy (``learning.policy_average``), else the online network's."""
+    learner = payload["learner"]
+    return learner.get("policy", learner["model"])
+
+
 def export_policy(source: str | Path, out: str | Path, card: dict[str, Any] | None = None,
                   shield: bool | None = None) -> Path:
-    """Write the policy of checkpoint ``source`` as a weights-only file: the config, the online
-    network's tensors, α and ``card`` (command, commit, evaluation …); no optimiser or replay
+    """Write the policy of checkpoint ``source`` as a weights-only file: the config, the policy's
+    tensors (:func:`policy_state`), α and ``card`` (command, commit, evaluation …); no optimiser or replay
     state. Loadable wherever a checkpoint is (evaluate, compare, render). ``shield`` sets the
     exported config's ``model.action_shield`` (None: the checkpoint's)."""
     cfg, payload = load_checkpoint(source)
     cfg = with_shield(cfg, shield)
     learner = payload["learner"]
     alpha = learner.get("alpha", cfg.learning.alpha_init)
-    return save_policy(out, cfg, learner["model"], float(alpha),
+    return save_policy(out, cfg, policy_state(payload), float(alpha),
                        {"counters": dict(payload.get("counters", {})), **(card or {})})
 
 

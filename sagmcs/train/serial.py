@@ -131,7 +131,7 @@ class SerialParts:
                                 self.learner.temperature)
 
     def evaluate(self) -> dict[str, Any]:
-        results = evaluate_network(self.cfg, self.learner.policy_weights(),
+        results = evaluate_network(self.cfg, self.learner.evaluation_weights(),
                                    self.learner.temperature, self.cfg.eval.episodes,
                                    self.cfg.eval.seed)
         return summarize(results)
@@ -161,8 +161,8 @@ class SerialParts:
         """best.pt: a weights-only policy of the evaluated weights, as a distributed run's."""
         card = {"counters": dict(vars(self.counters)), "evaluation": record,
                 "weights_version": self.counters.weights_version}
-        ckpt.save_policy(self.run.checkpoints / "best.pt", self.cfg, self.learner.policy_weights(),
-                         self.learner.temperature, card)
+        ckpt.save_policy(self.run.checkpoints / "best.pt", self.cfg,
+                         self.learner.evaluation_weights(), self.learner.temperature, card)
 
 
 def _restore(cfg: Config, run: RunDir, parts: SerialParts) -> Counters:

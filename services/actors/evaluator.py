@@ -12,7 +12,7 @@ from sagmcs.env.metrics import summarize
 from sagmcs.train.checkpoint import save_policy
 from sagmcs.train.builder import evaluate_network
 from services.actors.faults import FaultPoint
-from services.actors.weights import fetch_weights
+from services.actors.weights import EVALUATION, fetch_weights
 
 
 @ray.remote(num_cpus=0.25, max_restarts=3, max_task_retries=0)
@@ -33,7 +33,7 @@ class EvaluatorActor:
         """{"weights_version", "summary"} of the latest weights in ``store`` (handed over per call,
         see ``RolloutActor.run``), or None before any publication."""
         self.fault.tick()
-        found = fetch_weights(store, self.version)
+        found = fetch_weights(store, self.version, which=EVALUATION)
         if found is not None:
             self.version, self.alpha, self.weights = found
         if self.weights is None:

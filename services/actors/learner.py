@@ -226,8 +226,10 @@ class LearnerActor:
             return
         self._settle(timeout=30)
         # (a put made while the store was down is simply dropped: one put per published version)
-        ref = ray.put(self.learner.policy_weights())
-        self.pending = (self.store.set.remote([ref], self.updates, self.learner.temperature),
+        refs = [ray.put(self.learner.policy_weights())]
+        if self.cfg.learning.policy_average > 0:        # the evaluator's, second
+            refs.append(ray.put(self.learner.evaluation_weights()))
+        self.pending = (self.store.set.remote(refs, self.updates, self.learner.temperature),
                         self.updates)
 
     def _settle(self, timeout: float) -> None:

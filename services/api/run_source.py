@@ -182,6 +182,7 @@ class RunDirSource:
     def evaluate(self, episodes: int, seed: int | None, dropout: float | None) -> dict[str, Any]:
         from sagmcs.env.metrics import summarize
         from sagmcs.train.builder import evaluate_network
+        from sagmcs.train.checkpoint import policy_state
 
         cfg, payload = self._load_checkpoint()
         live = self._weights() if self._weights is not None else None
@@ -195,7 +196,7 @@ class RunDirSource:
             raise NotReady(f"no checkpoint yet in {self.run.path}")
         else:
             learner = payload["learner"]
-            alpha, model = learner.get("alpha", cfg.learning.alpha_init), learner["model"]
+            alpha, model = learner.get("alpha", cfg.learning.alpha_init), policy_state(payload)
             counters = payload.get("counters", {})
         alpha = float(alpha.item() if hasattr(alpha, "item") else alpha)
         seed = cfg.eval.seed if seed is None else int(seed)

@@ -265,10 +265,11 @@ def _endpoints(service: Service, run: RunDir, endpoints: Endpoints, default_host
         if grpc_port is not None:
             from services.api.grpc_server import serve
             from services.api.run_source import RunDirSource
-            from services.actors.weights import fetch_weights
+            from services.actors.weights import EVALUATION, fetch_weights
             source = RunDirSource(run.path, components=lambda: [
                 {k: row[k] for k in ("name", "state", "pid", "restarts")} for row in service.rows()],
-                weights=lambda: fetch_weights(service.store, -2, timeout=10.0))  # the latest
+                weights=lambda: fetch_weights(service.store, -2, timeout=10.0,
+                                              which=EVALUATION))          # the latest policy
             server, ports["grpc_port"] = serve(source, host=host, port=grpc_port,
                                                token=endpoints.token, tls=endpoints.tls)
             print(f"gRPC API on {host}:{ports['grpc_port']}", file=sys.stderr)

@@ -16,6 +16,7 @@ import urllib.request
 import grpc
 import numpy as np
 import pytest
+import torch
 
 import ray  # noqa: E402
 
@@ -388,6 +389,35 @@ def test_the_learner_trains_on_a_chunk_of_batches_per_sample_call(cluster, tmp_p
     finally:
         for handle in (learner, store, shard):
             ray.kill(handle)
+
+def test_an_averaged_policy_is_published_beside_the_acting_weights(cluster, tmp_path):
+    """With learning.policy_average the store holds both: rollout actors fetch the acting
+    weights, the evaluator (and the gRPC API) the averaged ones; without it both ask get the
+    acting weights."""
+    from services.actors.learner import LearnerActor
+    from services.actors.weights import ACTING, EVALUATION, WeightsStore, fetch_weights
+    cfg = quick_cfg("services.sample_batches=4", "services.num_shards=1",
+                    "learning.policy_average=0.5", "learning.lr=0.01")
+    episodes, hidden = _episodes(cfg)
+    shard = ReplayShard.remote(cfg, 0, 400, hidden, 33, 100.0, 1e6)
+    store = WeightsStore.remote()
+    learner = LearnerActor.remote(cfg, str(tmp_path), store, [shard])
+    try:
+        for _ in range(2):
+            assert ray.get(shard.insert.remote(episodes, 1.0)) is True
+        assert ray.get(learner.train.remote(6, 60.0))["done"] == 6
+        version = ray.get(learner.publish.remote())
+        acting, evaluated = (fetch_weights(store, -2, which=which) for which in (ACTING, EVALUATION))
+        assert acting[0] == evaluated[0] == version == 6
+        assert set(acting[2]) == set(evaluated[2])
+        assert any(not torch.equal(acting[2][k], evaluated[2][k]) for k in acting[2])
+        only = WeightsStore.remote()
+        ray.get(only.set.remote([ray.put({"w": torch.ones(2)})], 1, 0.1))
+        assert torch.equal(fetch_weights(only, -2, which=EVALUATION)[2]["w"], torch.ones(2))
+    finally:
+        for handle in (learner, store, shard):
+            ray.kill(handle)
+
 
 @pytest.mark.parametrize("interval, least, most", [(1000, 8, 8), (3, 3, 7)])
 def test_the_shards_compute_the_target_values_the_learner_trains_on(cluster, tmp_path, interval,

@@ -75,6 +75,30 @@ def test_run_directory_contents(tmp_path):
     assert not list(run.rglob("*.tmp"))
 
 
+def test_an_averaged_policy_is_what_is_evaluated_kept_and_exported(tmp_path):
+    cfg = quick_cfg("learning.policy_average=0.5", "learning.lr=0.01")
+    result = train_serial(cfg, tmp_path / "run")
+    checkpoints = tmp_path / "run" / "checkpoints"
+    _, payload = ckpt.load_checkpoint(checkpoints / "latest.pt")
+    learner = payload["learner"]
+    policy = ckpt.policy_state(payload)
+    assert policy is learner["policy"]
+    assert any(not torch.equal(policy[k], learner["model"][k]) for k in policy)
+    # the run's final table is of the averaged weights, and so is what export writes
+    again = summarize(evaluate_network(cfg, policy, float(learner["alpha"]), cfg.eval.episodes,
+                                       cfg.eval.seed))
+    assert {k: again[k] for k in result.final} == result.final
+    exported = ckpt.load_checkpoint(ckpt.export_policy(checkpoints / "latest.pt",
+                                                       tmp_path / "policy.pt"))[1]
+    assert all(torch.equal(exported["learner"]["model"][k], policy[k]) for k in policy)
+    # best.pt holds the averaged weights its evaluation scored (a weights-only policy file)
+    best = ckpt.load_checkpoint(checkpoints / "best.pt")[1]
+    record = best["card"]["evaluation"]
+    scored = summarize(evaluate_network(cfg, ckpt.policy_state(best), float(best["learner"]["alpha"]),
+                                        cfg.eval.episodes, cfg.eval.seed))
+    assert scored["cfe"] == record["cfe"]
+
+
 def test_resume_continues_counters(tmp_path):
     first = train_serial(quick_cfg(episodes=4), tmp_path / "run")
     second = train_serial(quick_cfg(episodes=8), tmp_path / "run", resume=True)
