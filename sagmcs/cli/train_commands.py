@@ -113,6 +113,8 @@ def cmd_evaluate(args) -> int:
         rows.append((cfg.env.comm_dropout if p is None else p, summarize(results)))
     from sagmcs.train.checkpoint import checkpoint_file
     label = args.policy if payload is None else str(checkpoint_file(args.checkpoint))  # the file
+    if payload is not None and "policy" in payload["learner"]:
+        label += " (averaged policy)"                   # learning.policy_average's weights
     if payload is not None and cfg.model.action_shield:
         label += " +shield"
     if args.json:

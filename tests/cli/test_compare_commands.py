@@ -148,3 +148,16 @@ def test_the_compare_table_fits_120_columns_with_every_name_whole():
     first_column = "".join(line.split(" ", 1)[0] for line in lines[3:]
                            if line and not line.startswith(" "))
     assert first_column.startswith("paper-cpu-s1/latestgreedyrandom")
+
+
+def test_a_run_with_an_averaged_policy_evaluates_and_exports_its_average(tmp_path):
+    path = tmp_path / "run"
+    run("train", "--serial", "--preset", "tiny", "--episodes", "4", "--run-dir", str(path), *QUICK,
+        "--set", "learning.policy_average=0.5", "--set", "learning.lr=0.01")
+    args = ("--episodes", "2", "--seed", "3", "--json")
+    latest = json.loads(run("evaluate", "--checkpoint", str(path), *args).stdout)
+    assert latest["policy"].endswith("latest.pt (averaged policy)")
+    out = tmp_path / "policy.pt"
+    run("export", "--checkpoint", str(path), "--out", str(out))
+    exported = json.loads(run("evaluate", "--checkpoint", str(out), *args).stdout)
+    assert exported["rows"] == latest["rows"]
