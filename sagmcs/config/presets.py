@@ -41,10 +41,15 @@ def _preset_overrides() -> dict[str, dict[str, dict[str, Any]]]:
             # the validation churn of a constant one (../shared/notes: 0.883 → 0.812 at the end);
             # the battery potential 5, not 20: with 20 the late policies charged past what CFE
             # pays for and only one seed's final policy of three beat greedy on CFE, with 5 all
-            # three did (docs/results.md, "the paper world").
+            # three did (docs/results.md, "the paper world"); the action shield in training and
+            # 440 episodes, not 640: the reward-optimal policy recharges early (eq. 21 weights
+            # coverage by the battery), so validation CFE peaks near episode 350 and falls after;
+            # ending there, every seed's final and best policy beat greedy and the best average
+            # 0.911 held out (docs/results.md, "trained with the action shield").
             "reward": dict(battery_potential=5.0, station_potential=200.0, shaping_discount=0.99),
-            "model": dict(hidden=128, head_dim=32, shared_satellite=True, station_features=True),
-            "learning": dict(batch_size=64, episodes=640, lr=3e-4, alpha_lr=3e-4, gamma=0.99,
+            "model": dict(hidden=128, head_dim=32, shared_satellite=True, station_features=True,
+                          action_shield=True),
+            "learning": dict(batch_size=64, episodes=440, lr=3e-4, alpha_lr=3e-4, gamma=0.99,
                              lr_final_fraction=0.1, reward_scale=0.1, target_update_interval=50,
                              precision="auto", explore_to_station_below=0.3),
             "replay": dict(capacity=20_000, min_size=500, samples_per_insert=6.4),
