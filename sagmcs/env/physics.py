@@ -22,11 +22,11 @@ def thrust(accel: float, actions) -> np.ndarray:
     return (ACTION_THRUST[actions] * accel)[..., None] * ACTION_DIRECTION[actions]
 
 
-def fly(v, thrust, drag: float, speed_limit: float):
-    """(v', displacement) of one step from velocity ``v`` and ``thrust`` (…, 2): drag, thrust, the
-    speed clamped to the limit, uniform acceleration. Only arithmetic, so it runs on numpy arrays
-    and torch tensors alike (the action shield flies the 17 moves in torch)."""
-    v_new = (1.0 - drag) * v + thrust
+def fly(v, push, drag: float, speed_limit: float):
+    """(v', displacement) of one step from velocity ``v`` and thrust ``push`` (…, 2): drag, thrust,
+    the speed clamped to the limit, uniform acceleration. Only arithmetic, so it runs on numpy
+    arrays and torch tensors alike (the action shield flies the 17 moves in torch)."""
+    v_new = (1.0 - drag) * v + push
     speed = (v_new * v_new).sum(-1, keepdims=True) ** 0.5
     v_new = v_new * (speed_limit / speed.clip(min=speed_limit))     # × 1 below the limit
     return v_new, 0.5 * (v + v_new)

@@ -41,8 +41,9 @@ def heldout(trial: Trial, checkpoint: str, episodes: int, seed: int,
     cfg, payload = ckpt.load_checkpoint(trial.path / "checkpoints" / f"{checkpoint}.pt",
                                         expect=trial.config)
     learner = payload["learner"]
-    result = evaluate_network(trial.config, ckpt.policy_state(payload), float(learner.get("alpha", 0.1)),
-                              episodes, seed, dropout=dropout, on_step=on_step)
+    result = evaluate_network(trial.config, ckpt.policy_state(payload),
+                              float(learner.get("alpha", 0.1)), episodes, seed, dropout=dropout,
+                              on_step=on_step)
     atomic_write(cache, lambda f: np.savez(f, **result))
     return result
 
