@@ -82,14 +82,22 @@ def _time(fn, min_seconds: float = 1.0, min_calls: int = 3) -> float:
     return (time.perf_counter() - start) / calls
 
 
-def matmul_peak(size: int = 2048) -> dict[str, float]:
-    """Achieved GFLOP/s of a size² matmul in fp32 and bf16 on this machine, now."""
+def matmul_peak(precisions: tuple[str, ...] = ("fp32", "bf16"), size: int = 2048,
+                probe: int = 256) -> dict[str, float]:
+    """Achieved GFLOP/s of a size² matmul in each of ``precisions`` on this machine, now. A
+    precision the CPU only emulates (bf16 on AVX2: ~0.3 GFLOP/s, a minute per 2048² call) is
+    timed at the probe size instead, which already says it is no peak."""
     import torch
+    dtypes = {"fp32": torch.float32, "bf16": torch.bfloat16}
     out = {}
-    for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
-        a = torch.randn(size, size, dtype=dtype)
-        b = torch.randn(size, size, dtype=dtype)
-        out[name] = 2 * size ** 3 / _time(lambda: a @ b, 0.5) / 1e9
+    for name in precisions:
+        for n in (probe, size):
+            a = torch.randn(n, n, dtype=dtypes[name])
+            b = torch.randn(n, n, dtype=dtypes[name])
+            per_call = _time(lambda: a @ b, 0.5 if n == size else 0.05, 3 if n == size else 1)
+            out[name] = 2 * n ** 3 / per_call / 1e9
+            if per_call * (size / probe) ** 3 > 2.0:
+                break
     return out
 
 
@@ -166,6 +174,7 @@ def bench_learner(cfg: Config, seconds: float = 3.0) -> dict[str, float]:
         out[f"{name}_gflops"] = flops / per_update / 1e9
         out["gflop_per_update"] = flops / 1e9
         out["sample_ms"] = 1e3 * _time(lambda: replay.sample(cfg.learning.batch_size, rng), 0.5)
-    for name, value in matmul_peak().items():
+    timed = ("fp32", "bf16") if out["bf16_supported"] else ("fp32",)
+    for name, value in matmul_peak(timed).items():
         out[f"{name}_matmul_peak_gflops"] = value
     return out

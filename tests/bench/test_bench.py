@@ -24,6 +24,8 @@ def test_learner_and_inference_benchmarks_report_bf16_as_unsupported_without_it(
         assert "no bf16 arithmetic" in report["bf16_unsupported"]
         assert not [k for k in report if k.startswith("bf16_") and k.endswith("_per_s")]
     assert learner["precision"] == "auto → fp32" and learner["fp32_updates_per_s"] > 0
+    # nor the matmul peak of an emulated bf16 (4 minutes of the suite on an AVX2 CPU)
+    assert learner["fp32_matmul_peak_gflops"] > 0 and "bf16_matmul_peak_gflops" not in learner
     assert inference["fp32_agent_forwards_per_s"] > 0
 
 

@@ -52,24 +52,47 @@ def _listening(port: int) -> bool:
         return s.connect_ex(("127.0.0.1", port)) == 0
 
 
-def test_joins_a_cluster_started_by_ray_start(tmp_path):
-    port = _free_port()
-    # its own (short: socket paths) temp dir, so that the head's address file does not make
-    # later ray.init() calls on this machine try to join it
-    temp_dir = tempfile.mkdtemp(prefix="ray", dir="/tmp")
-    head = subprocess.Popen([str(RAY), "start", "--head", "--block", "--port", str(port),
-                             "--temp-dir", temp_dir,
-                             "--node-ip-address", "127.0.0.1", "--num-cpus", "2",
-                             "--object-store-memory", "300000000", "--include-dashboard", "false",
-                             "--disable-usage-stats"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True,
-                            env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"})
-    try:
+def _start_head(temp_dir: str) -> tuple[subprocess.Popen, int]:
+    """`ray start --head --block` on a free port, up to two tries: under a full load (the other
+    xdist worker busy on both cores) Ray's own start-up has exited 1 once (AVX2 EPYC, 2026-12-22);
+    a head that fails twice fails the test with what it printed."""
+    failures = []
+    for _ in range(2):
+        port = _free_port()
+        head = subprocess.Popen([str(RAY), "start", "--head", "--block", "--port", str(port),
+                                 "--temp-dir", temp_dir,
+                                 "--node-ip-address", "127.0.0.1", "--num-cpus", "2",
+                                 "--object-store-memory", "300000000",
+                                 "--include-dashboard", "false", "--disable-usage-stats"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                start_new_session=True,
+                                env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"})
         deadline = time.monotonic() + 60
         while not _listening(port) and time.monotonic() < deadline and head.poll() is None:
             time.sleep(0.5)
-        assert head.poll() is None and _listening(port), "ray start --head did not come up"
+        if head.poll() is None and _listening(port):
+            return head, port
+        _stop_head(head)
+        failures.append(f"exit {head.returncode}: {head.stderr.read()[-1500:]}")
+    raise AssertionError("ray start --head did not come up:\n" + "\n".join(failures))
+
+
+def _stop_head(head: subprocess.Popen) -> None:
+    head.send_signal(signal.SIGTERM)          # --block drains and stops the head's processes
+    try:
+        head.wait(timeout=60)
+    except subprocess.TimeoutExpired:
+        os.killpg(head.pid, signal.SIGKILL)
+        head.wait(timeout=10)
+
+
+def test_joins_a_cluster_started_by_ray_start(tmp_path):
+    # its own (short: socket paths) temp dir, so that the head's address file does not make
+    # later ray.init() calls on this machine try to join it
+    temp_dir = tempfile.mkdtemp(prefix="ray", dir="/tmp")
+    head = None
+    try:
+        head, port = _start_head(temp_dir)
         run = tmp_path / "run"
         proc = _train(run, "--address", "auto", "--episodes", "8",
                       env={"RAY_ADDRESS": f"127.0.0.1:{port}"})
@@ -83,12 +106,8 @@ def test_joins_a_cluster_started_by_ray_start(tmp_path):
         assert out["counters"]["episodes"] >= 8 and out["counters"]["updates"] > 0
         assert (run / "checkpoints" / "latest.pt").is_file()
     finally:
-        head.send_signal(signal.SIGTERM)          # --block drains and stops the head's processes
-        try:
-            head.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            os.killpg(head.pid, signal.SIGKILL)
-            head.wait(timeout=10)
+        if head is not None:
+            _stop_head(head)
         shutil.rmtree(temp_dir, ignore_errors=True)
 
 
