@@ -19,9 +19,10 @@ $(STAMP): pyproject.toml constraints-cpu.txt
 install: $(STAMP)
 
 # A short distributed training of the tiny preset on a local Ray cluster (about two minutes on
-# 2 cores), its evaluation table, and a GIF of the trained policy.
+# 2 cores), its evaluation table (32 episodes: 4 were too few to rank it against greedy), and a
+# GIF of the trained policy.
 demo: $(STAMP)
-	$(BIN)/sagmcs train --preset tiny --run-dir $(DEMO_RUN)
+	$(BIN)/sagmcs train --preset tiny --set eval.episodes=32 --run-dir $(DEMO_RUN)
 	$(BIN)/sagmcs render --checkpoint $(DEMO_RUN) --out out/demo.gif
 
 # The environment alone: the greedy policy on the paper preset, metrics table and GIF.
