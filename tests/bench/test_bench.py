@@ -42,3 +42,22 @@ def test_learner_benchmark_reports_both_precisions_with_the_flops_of_an_update(m
         assert report[f"{name}_gflops"] == pytest.approx(
             report["gflop_per_update"] * report[f"{name}_updates_per_s"])
     assert report["gflop_per_update"] > 0.01 and report["sample_ms"] > 0
+
+
+@pytest.mark.parametrize("seconds_per_probe_call, sizes_timed", [(1e-4, [256, 2048]), (0.01, [256])])
+def test_the_matmul_peak_stops_at_the_probe_for_a_precision_too_slow_to_be_a_peak(
+        monkeypatch, seconds_per_probe_call, sizes_timed):
+    """A 256² call of 0.01 s predicts 5 s per 2048² call (as an emulated bf16's would): the probe's
+    figure is reported and the large matmul is never run; a fast probe goes on to the 2048² peak.
+    (fp32 stands in: the faked timings decide, and a real 2048² bf16 call takes a minute on AVX2.)"""
+    import sagmcs.bench as bench
+    timed = []
+
+    def fake_time(fn, min_seconds=1.0, min_calls=3):
+        n = fn().shape[0]
+        timed.append(n)
+        return seconds_per_probe_call * (n / 256) ** 3
+    monkeypatch.setattr(bench, "_time", fake_time)
+    peak = bench.matmul_peak(("fp32",))
+    assert timed == sizes_timed
+    assert peak["fp32"] == pytest.approx(2 * 256 ** 3 / seconds_per_probe_call / 1e9)
