@@ -155,7 +155,8 @@ def bench_learner(cfg: Config, seconds: float = 3.0) -> dict[str, float]:
     runs_as = resolve_precision(ln.precision, learner_device(ln.device))
     out: dict[str, float] = {"batch_size": ln.batch_size, "threads": torch.get_num_threads(),
                              "precision": f"{ln.precision} → {runs_as}"}
-    for name, _ in _precisions(out, learner_device(ln.device)):
+    precisions = [name for name, _ in _precisions(out, learner_device(ln.device))]
+    for name in precisions:
         run_cfg = replace(cfg, learning=replace(cfg.learning, precision=name))
         learner = make_learner(run_cfg)
         replay = _sample_batch_source(run_cfg, getattr(learner.model, "hidden_size", 0))
@@ -174,7 +175,6 @@ def bench_learner(cfg: Config, seconds: float = 3.0) -> dict[str, float]:
         out[f"{name}_gflops"] = flops / per_update / 1e9
         out["gflop_per_update"] = flops / 1e9
         out["sample_ms"] = 1e3 * _time(lambda: replay.sample(cfg.learning.batch_size, rng), 0.5)
-    timed = ("fp32", "bf16") if out["bf16_supported"] else ("fp32",)
-    for name, value in matmul_peak(timed).items():
+    for name, value in matmul_peak(tuple(precisions)).items():
         out[f"{name}_matmul_peak_gflops"] = value
     return out
