@@ -1,7 +1,10 @@
 """``sagmcs bench learner --learners 1,2,…``: a learner group alone (``sagmcs.learning.group``) on a
 pre-filled replay, N processes of one thread each pinned to a core of their own where there are
 enough, the same global batch split over them; updates/s of the group, and what one update's
-all-reduce costs (bytes, ms) so that a cluster network's cost can be read off."""
+all-reduce costs (bytes, ms) so that a cluster network's cost can be read off. With several
+rounds the sizes take turns (1, 2, 1, 2, …) and each size reports its median: on a shared VM one
+size's updates/s moves by up to a third from one minute to the next (docs/benchmarks.md), more
+than the effect a comparison of one run each would read."""
 
 from __future__ import annotations
 
@@ -76,39 +79,59 @@ def _rank(rank: int, world: int, port: int, cfg: Config, seconds: float, out) ->
     exit_rank(out, 0)
 
 
-def bench_learner_group(cfg: Config, learners: list[int], seconds: float = 3.0) -> dict[str, Any]:
+def _run_group(ctx, cfg: Config, n: int, seconds: float) -> dict[str, Any]:
+    """One timed run of a group of ``n`` rank processes: rank 0's row."""
+    out, port = ctx.Queue(), _free_port()
+    procs = [ctx.Process(target=_rank, args=(r, n, port, cfg, seconds, out)) for r in range(n)]
+    for p in procs:
+        p.start()
+    try:
+        row = out.get(timeout=600)
+    finally:
+        for p in procs:
+            p.join(timeout=120)
+            if p.is_alive():
+                p.kill()
+    if any(p.exitcode != 0 for p in procs):
+        raise RuntimeError(f"bench learner: a learner of the group of {n} failed "
+                           f"(exit codes {[p.exitcode for p in procs]})")
+    return row
+
+
+def _median_row(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The row of the round with the median updates/s (the lower middle one for an even count),
+    with every round's updates/s and all-reduce ms beside it."""
+    row = dict(sorted(rows, key=lambda r: r["updates_per_s"])[(len(rows) - 1) // 2])
+    row["rounds_updates_per_s"] = [r["updates_per_s"] for r in rows]
+    if "allreduce_ms" in row:
+        row["allreduce_ms"] = statistics.median(r["allreduce_ms"] for r in rows)
+    return row
+
+
+def bench_learner_group(cfg: Config, learners: list[int], seconds: float = 3.0,
+                        rounds: int = 1) -> dict[str, Any]:
     """One row per group size: the group's updates/s at ``learning.batch_size`` rows an update
     (split over its learners), its speed-up over one learner, and the all-reduce's bytes and
-    median ms (as measured alone, between updates)."""
+    median ms (as measured alone, between updates); with ``rounds`` > 1 the sizes take turns
+    that many times and each row is the size's median round."""
     import torch.multiprocessing as mp
-    ctx = mp.get_context("spawn")
-    runs = []
     for n in learners:
         if cfg.learning.batch_size % n:
             raise ValueError(f"--learners: learning.batch_size {cfg.learning.batch_size} does not "
                              f"split evenly over {n} learners")
-        out, port = ctx.Queue(), _free_port()
-        procs = [ctx.Process(target=_rank, args=(r, n, port, cfg, seconds, out)) for r in range(n)]
-        for p in procs:
-            p.start()
-        try:
-            row = out.get(timeout=600)
-        finally:
-            for p in procs:
-                p.join(timeout=120)
-                if p.is_alive():
-                    p.kill()
-        if any(p.exitcode != 0 for p in procs):
-            raise RuntimeError(f"bench learner: a learner of the group of {n} failed "
-                               f"(exit codes {[p.exitcode for p in procs]})")
-        runs.append(row)
+    ctx = mp.get_context("spawn")
+    measured: dict[int, list[dict[str, Any]]] = {n: [] for n in learners}
+    for _ in range(rounds):
+        for n in learners:
+            measured[n].append(_run_group(ctx, cfg, n, seconds))
+    runs = [_median_row(measured[n]) for n in learners]
     base = runs[0]["updates_per_s"] if runs and runs[0]["learners"] == 1 else None
     for row in runs:
         row["speedup"] = row["updates_per_s"] / base if base else None
         if "allreduce_ms" in row:
             row["allreduce_share"] = row["allreduce_ms"] / row["ms_per_update"]
     return {"batch_size": cfg.learning.batch_size, "threads_per_learner": 1,
-            "cores": len(os.sched_getaffinity(0)), "runs": runs}
+            "cores": len(os.sched_getaffinity(0)), "rounds": rounds, "runs": runs}
 
 
 __all__ = ["bench_learner_group"]

@@ -60,6 +60,8 @@ def cmd_bench_learner(args) -> int:
     cfg = config_from_args(args)
     if args.learners:
         return _bench_learner_group(cfg, args)
+    if args.rounds != 1:
+        raise UsageError("--rounds: takes turns between learner group sizes; give --learners too")
     report = {"preset": cfg.preset, "model": cfg.model.kind, **machine_info(),
               **bench_learner(cfg, seconds=args.seconds)}
     _print_report(f"learner benchmark, preset {cfg.preset}", report, args.json)
@@ -70,7 +72,8 @@ def _bench_learner_group(cfg, args) -> int:
     from sagmcs.bench import machine_info
     from sagmcs.bench.group import bench_learner_group
     report = {"preset": cfg.preset, "model": cfg.model.kind, "precision": cfg.learning.precision,
-              **machine_info(), **bench_learner_group(cfg, args.learners, seconds=args.seconds)}
+              **machine_info(), **bench_learner_group(cfg, args.learners, seconds=args.seconds,
+                                                     rounds=args.rounds)}
     if args.json:
         print(json.dumps(report))
         return 0
@@ -79,7 +82,8 @@ def _bench_learner_group(cfg, args) -> int:
         return "–" if value is None else format(value, fmt)
 
     print_rows(f"learner group benchmark, preset {cfg.preset}, batch {report['batch_size']}, one "
-               f"thread per learner ({report['cpu']}, commit {report['commit']})",
+               f"thread per learner, median of {report['rounds']} round(s) ({report['cpu']}, commit "
+               f"{report['commit']})",
                ("learners", "updates/s", "speed-up", "ms/update", "all-reduce MB", "all-reduce ms"),
                ((str(r["learners"]), f"{r['updates_per_s']:.2f}", opt(r["speedup"], ".2f"),
                  f"{r['ms_per_update']:.1f}", f"{r['allreduce_bytes'] / 1e6:.2f}",
@@ -159,6 +163,9 @@ def add_parsers(bench) -> None:
             p.add_argument("--learners", type=int_list, metavar="N,N,…",
                            help="time a learner group of each size instead (one thread each, "
                                 "the same global batch split over them), e.g. 1,2")
+            p.add_argument("--rounds", type=positive_int, default=1,
+                           help="with --learners: the sizes take turns this many times and each "
+                                "reports its median round (default 1)")
         p.add_argument("--json", action="store_true")
         p.set_defaults(func=func)
     p = bench.add_parser("onboard", help="one decision's latency: torch eager against "
