@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import secrets
 import signal
 import socket
 import subprocess
@@ -52,10 +53,14 @@ def _listening(port: int) -> bool:
         return s.connect_ex(("127.0.0.1", port)) == 0
 
 
-def _start_head(temp_dir: str) -> tuple[subprocess.Popen, int]:
-    """`ray start --head --block` on a free port, up to two tries: under a full load (the other
-    xdist worker busy on both cores) Ray's own start-up has exited 1 once (AVX2 EPYC, 2026-12-22);
-    a head that fails twice fails the test with what it printed."""
+def _start_head(temp_dir: str, token: str) -> tuple[subprocess.Popen, int]:
+    """`ray start --head --block` on a free port with Ray's auth ``token``, up to two tries: under
+    a full load (the other xdist worker busy on both cores) Ray's own start-up has exited 1 once
+    (AVX2 EPYC, 2026-12-22); a head that fails twice fails the test with what it printed.
+
+    The token comes in ``RAY_AUTH_TOKEN``, as a user's does on a node without
+    ``~/.ray/auth_token``: `ray start` refuses to start without one, and on a clean machine this
+    test may run before any ``ray.init`` has written that file (CI, 2026-12-23)."""
     failures = []
     for _ in range(2):
         port = _free_port()
@@ -66,7 +71,8 @@ def _start_head(temp_dir: str) -> tuple[subprocess.Popen, int]:
                                  "--include-dashboard", "false", "--disable-usage-stats"],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                                 start_new_session=True,
-                                env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"})
+                                env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0",
+                                     "RAY_AUTH_TOKEN": token})
         deadline = time.monotonic() + 60
         while not _listening(port) and time.monotonic() < deadline and head.poll() is None:
             time.sleep(0.5)
@@ -90,12 +96,12 @@ def test_joins_a_cluster_started_by_ray_start(tmp_path):
     # its own (short: socket paths) temp dir, so that the head's address file does not make
     # later ray.init() calls on this machine try to join it
     temp_dir = tempfile.mkdtemp(prefix="ray", dir="/tmp")
-    head = None
+    head, token = None, secrets.token_hex(32)
     try:
-        head, port = _start_head(temp_dir)
+        head, port = _start_head(temp_dir, token)
         run = tmp_path / "run"
         proc = _train(run, "--address", "auto", "--episodes", "8",
-                      env={"RAY_ADDRESS": f"127.0.0.1:{port}"})
+                      env={"RAY_ADDRESS": f"127.0.0.1:{port}", "RAY_AUTH_TOKEN": token})
         assert proc.returncode == 0, proc.stderr[-2000:]
         assert f"127.0.0.1:{port}" in proc.stderr          # it joined that cluster
         assert "Started a local Ray instance" not in proc.stderr
