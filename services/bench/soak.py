@@ -111,12 +111,13 @@ def bench_soak(cfg, minutes: float, interval: float) -> dict[str, Any]:
     from sagmcs.config import with_episodes
     from services.run.launch import train_distributed
 
+    machine = machine_info()             # the commit that runs, not HEAD at the end
     sampler = Sampler(interval)
     with tempfile.TemporaryDirectory() as tmp:
         result = train_distributed(with_episodes(cfg, 10 ** 9), Path(tmp) / "run",
                                    duration=minutes * 60, on_progress=sampler)
     replay_bytes = replay_budget(cfg)
-    return {"preset": cfg.preset, **machine_info(), "minutes": minutes, "interval_s": interval,
+    return {"preset": cfg.preset, **machine, "minutes": minutes, "interval_s": interval,
             "replay_budget_mib": replay_bytes / MiB, "restarts": result.restarts,
             "counters": vars(result.counters), "samples": sampler.samples,
             "summary": summarize(sampler.samples)}
