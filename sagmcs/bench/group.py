@@ -51,15 +51,26 @@ def _rank(rank: int, world: int, port: int, cfg: Config, seconds: float, out) ->
         for batch in batches[:2]:                                   # warm-up
             learner.update(batch)
         updates, started = 0, time.perf_counter()
-        while group_agrees(time.perf_counter() - started < seconds):
-            learner.update(batches[updates % len(batches)])
+        if world == 1:
+            while time.perf_counter() - started < seconds:
+                learner.update(batches[updates % len(batches)])
+                updates += 1
+        going = world > 1 and group_agrees(True)
+        while going:
+            # as the learner actor does: the next batch's targets while the gradients reduce,
+            # and the vote to go on in the same all-reduce
+            more = time.perf_counter() - started < seconds
+            learner.update(batches[updates % len(batches)],
+                           ahead=batches[(updates + 1) % len(batches)] if more else None)
             updates += 1
+            going = learner.group_goes_on
         elapsed = time.perf_counter() - started
         row: dict[str, Any] = {"learners": world, "updates": updates,
                                "updates_per_s": updates / elapsed,
                                "ms_per_update": 1e3 * elapsed / max(updates, 1),
                                "rows_per_learner": cfg.learning.batch_size // world,
-                               "allreduce_bytes": gradient_bytes(learner.model)}
+                               "allreduce_bytes": gradient_bytes(learner.model),
+                               "targets_ahead": getattr(learner, "ahead_used", 0)}
         if world > 1:
             flat = torch.zeros(row["allreduce_bytes"] // 4)
             times = []

@@ -319,7 +319,8 @@ class ServicesConfig:
     left); elsewhere Ray places the processes."""
     prefetch_targets: bool = True
     """With pinned cores, the learner computes the next batch's target-network values on a thread
-    on the other components' cores while it updates (the same values; not across a target copy)."""
+    on the other components' cores while it updates (the same values; not across a target copy).
+    Not in a learner group, whose ranks compute them while their gradients are reduced."""
     shard_targets: bool = True
     """Replay shards compute the target network's values of the batches they render, from the
     target weights a CPU learner sends them at each copy; its update skips that forward pass.

@@ -1,14 +1,20 @@
 """A learner group: data-parallel learning over N processes with ``torch.distributed`` (gloo on a
-CPU, NCCL on GPUs). Each rank computes the loss of its share of the global batch; the network's
-gradients are averaged over the group by torch's ``DistributedDataParallel`` (its buckets overlap
-the all-reduce with the backward pass) and the temperature's by one ``all_reduce``, so that every
-rank makes the update one learner would make on the whole batch (the losses are means over the
-batch) and the ranks' parameters, targets and temperature stay the same update after update.
+CPU, NCCL on GPUs). Each rank computes the loss of its share of the global batch; the gradients
+of the network and the temperature are averaged over the group by one ``all_reduce`` an update
+(:class:`GradientAverage`), so that every rank makes the update one learner would make on the
+whole batch (the losses are means over the batch) and the ranks' parameters, targets and
+temperature stay the same update after update. The all-reduce runs while the rank computes the
+target values of its next batch: the wait for the slower rank, which a collective in the backward
+pass (``DistributedDataParallel``'s buckets) would spend idle, does work the next update needs
+(docs/benchmarks.md).
 
     join_group(rank, world_size, "127.0.0.1", port)        # every rank, same port
     learner = make_learner(cfg)                              # sees the group: data-parallel
-    while group_agrees(batch is not None):                   # all ranks update, or none
-        stats = learner.update(batch_share(batch, rank, world_size))
+    going = group_agrees(batch is not None)                  # all ranks update, or none
+    while going:
+        following = next_share()                             # None: this rank stops after
+        stats = learner.update(batch, ahead=following)       # its targets while reducing
+        batch, going = following, learner.group_goes_on     # every rank had its next share
     leave_group()
 """
 
@@ -104,20 +110,66 @@ def batch_share(batch: dict[str, Any], rank: int, world_size: int) -> dict[str, 
     return {k: cut(v) for k, v in batch.items()}
 
 
-def data_parallel(model: torch.nn.Module) -> torch.nn.Module:
-    """``model`` wrapped to average its gradients over the group (the model itself outside one);
-    the wrapper first gives every rank rank 0's parameters."""
-    if group_size() == 1:
-        return model
-    from torch.nn.parallel import DistributedDataParallel
-    return DistributedDataParallel(model)
+class GradientAverage:
+    """The mean over the group of the gradients of ``parameters``, in one ``all_reduce`` of a
+    flat buffer that runs in the background between :meth:`start` and :meth:`finish`; the
+    constructor gives every rank rank 0's parameters. Outside a group both calls do nothing.
 
+        averaged = GradientAverage(params)
+        loss.backward()
+        averaged.start(vote)        # the all-reduce begins; vote: this rank goes on after it
+        ...                         # work that needs no gradients (the next batch's targets)
+        goes_on = averaged.finish() # every gradient is the group's mean; every rank voted yes
 
-def average_gradient(parameter: torch.nn.Parameter) -> None:
-    """The mean of ``parameter``'s gradient over the group (the temperature's, outside DDP)."""
-    if group_size() > 1 and parameter.grad is not None:
-        dist.all_reduce(parameter.grad, op=dist.ReduceOp.SUM)
-        parameter.grad.div_(group_size())
+    The vote rides in the same all-reduce (one more float), so that a loop that asks whether
+    every rank has its next batch needs no collective of its own (:func:`group_agrees`) between
+    updates: every collective is a wait for the slowest rank.
+    """
+
+    def __init__(self, parameters):
+        self.parameters = [p for p in parameters if p.requires_grad]
+        self.world = group_size()
+        self.flat: torch.Tensor | None = None
+        self.work = None
+        if self.world > 1:
+            with torch.no_grad():
+                weights = torch.cat([p.detach().reshape(-1) for p in self.parameters])
+                dist.broadcast(weights, src=0)
+                self._scatter(weights, [p.data for p in self.parameters])
+
+    def start(self, vote: bool = True) -> None:
+        self.vote = bool(vote)
+        if self.world == 1:
+            return
+        missing = [i for i, p in enumerate(self.parameters) if p.grad is None]
+        if missing:       # (a rank that skipped it would step differently from the others)
+            raise RuntimeError(f"learner group: parameter {missing[0]} of {len(self.parameters)} "
+                               "has no gradient; every parameter must be in every update's loss")
+        size = sum(p.numel() for p in self.parameters)
+        if self.flat is None:
+            self.flat = torch.empty(size + 1, dtype=self.parameters[0].grad.dtype,
+                                    device=self.parameters[0].grad.device)
+        torch.cat([p.grad.reshape(-1) for p in self.parameters], out=self.flat[:size])
+        self.flat[size] = 1.0 if vote else 0.0
+        self.work = dist.all_reduce(self.flat, op=dist.ReduceOp.SUM, async_op=True)
+
+    def finish(self) -> bool:
+        """Waits for the all-reduce; returns whether every rank voted to go on."""
+        if self.work is None:
+            return self.vote
+        self.work.wait()
+        self.work = None
+        votes = int(round(float(self.flat[-1])))
+        self.flat.div_(self.world)
+        self._scatter(self.flat, [p.grad for p in self.parameters])
+        return votes == self.world
+
+    def _scatter(self, flat: torch.Tensor, tensors: list[torch.Tensor]) -> None:
+        """Copies ``flat``'s piece of each parameter into ``tensors``."""
+        offset = 0
+        for p, t in zip(self.parameters, tensors):
+            t.copy_(flat[offset:offset + p.numel()].view_as(t))
+            offset += p.numel()
 
 
 def gradient_bytes(model: torch.nn.Module) -> int:
@@ -126,4 +178,4 @@ def gradient_bytes(model: torch.nn.Module) -> int:
 
 
 __all__ = ["join_group", "leave_group", "exit_rank", "in_group", "group_size", "group_rank", "group_agrees",
-           "batch_share", "data_parallel", "average_gradient", "gradient_bytes", "GROUP_TIMEOUT_S"]
+           "batch_share", "GradientAverage", "gradient_bytes", "GROUP_TIMEOUT_S"]

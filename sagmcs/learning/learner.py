@@ -22,7 +22,7 @@ from sagmcs.env.shield import allowed_actions, mask_blocked
 from sagmcs.learning import losses
 from sagmcs.learning.allocator import keep_freed_memory
 from sagmcs.learning.average import PolicyAverage
-from sagmcs.learning.group import average_gradient, data_parallel, group_size
+from sagmcs.learning.group import GradientAverage, group_size
 from sagmcs.models import build_model, obs_to_torch
 
 GRAD_CLIP = 10.0
@@ -164,12 +164,15 @@ class QLearner(Learner):
         self.device = learner_device(ln.device)
         self.precision = resolve_precision(ln.precision, self.device)
         self.model = build_model(cfg.model, cfg.env).to(self.device)
-        # in a learner group: gradients averaged over the ranks, rank 0's initial weights
-        self.online = data_parallel(self.model)
+        self.alpha = torch.nn.Parameter(torch.tensor(float(ln.alpha_init), device=self.device))
+        # in a learner group: rank 0's initial weights, gradients averaged over the ranks
+        self.averaged = GradientAverage([*self.model.parameters(), *([self.alpha] if self.soft else [])])
+        self.ahead: tuple[dict[str, Any], torch.Tensor] | None = None   # (batch, its target values)
+        self.ahead_used = 0               # updates that found their target values computed ahead
+        self.group_goes_on = False        # every rank had its next batch at the last update
         self.target = copy.deepcopy(self.model).requires_grad_(False)
         self.average = PolicyAverage.of(cfg, self.model)
         self.optimizer = adam(self.model.parameters(), ln.lr)
-        self.alpha = torch.nn.Parameter(torch.tensor(float(ln.alpha_init), device=self.device))
         self.alpha_optimizer = torch.optim.Adam([self.alpha], lr=ln.alpha_lr)
         self.entropy_target = losses.target_entropy(NUM_ACTIONS, ln.target_entropy_fraction)
         self.updates = 0
@@ -193,15 +196,24 @@ class QLearner(Learner):
         """Whether the next :meth:`update` leaves the target network as it is (no copy after it)."""
         return (self.updates + 1) % self.cfg.learning.target_update_interval != 0
 
-    def update(self, batch: dict[str, Any], next_q: torch.Tensor | None = None) -> dict[str, float]:
-        """One step; ``next_q``: :meth:`target_values` of ``batch`` when computed ahead."""
+    def update(self, batch: dict[str, Any], next_q: torch.Tensor | None = None,
+               ahead: dict[str, Any] | None = None) -> dict[str, float]:
+        """One step; ``next_q``: :meth:`target_values` of ``batch`` when computed ahead;
+        ``ahead``: the batch the next update will get, whose target values this one computes
+        while the group averages its gradients (when no target copy falls in between). Giving
+        it is this rank's vote to go on: afterwards :attr:`group_goes_on` says whether every
+        rank gave one (the group's next update needs no :func:`group_agrees`)."""
         ln = self.cfg.learning
+        if next_q is None and self.ahead is not None and self.ahead[0] is batch:
+            next_q = self.ahead[1]
+            self.ahead_used += 1
+        self.ahead = None
         inp, hidden, next_inp, next_hidden, actions, rewards, done = _tensors(
             batch, self.device, with_next=next_q is None)
         rewards = rewards * ln.reward_scale
 
         with _autocast(self.precision, self.device):
-            q, _ = self.online(inp, hidden)
+            q, _ = self.model(inp, hidden)
             if next_q is None:
                 with torch.no_grad():
                     next_q, _ = self.target(next_inp, next_hidden)
@@ -215,21 +227,24 @@ class QLearner(Learner):
                 y = losses.soft_q_target(rewards, next_q, alpha, gamma, done)
             else:
                 y = losses.max_q_target(rewards, next_q, gamma, done)
+            mean_entropy = losses.entropy(mask_blocked(q.detach(), allowed) / alpha).mean()
         td_loss = losses.q_loss(q, actions, y)
         margin = self._demo_margin(batch, inp, q, actions)
         loss = td_loss if margin is None else td_loss + margin
         self.optimizer.zero_grad(set_to_none=True)
+        self.alpha_optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        if self.soft:
+            losses.temperature_loss(self.alpha, mean_entropy, self.entropy_target).backward()
+        self.averaged.start(vote=ahead is not None)
+        if ahead is not None and self.target_kept_by_next_update():
+            self.ahead = ahead, self.target_values(ahead)
+        self.group_goes_on = self.averaged.finish()
         grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), GRAD_CLIP)
         self.optimizer.step()
         if self.average is not None:
             self.average.update(self.model)
-
-        mean_entropy = losses.entropy(mask_blocked(q.detach(), allowed) / alpha).mean()
         if self.soft:
-            self.alpha_optimizer.zero_grad(set_to_none=True)
-            losses.temperature_loss(self.alpha, mean_entropy, self.entropy_target).backward()
-            average_gradient(self.alpha)
             self.alpha_optimizer.step()
             losses.clamp_alpha_(self.alpha)
 
@@ -275,6 +290,7 @@ class QLearner(Learner):
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.model.load_state_dict(state["model"])
         self.target.load_state_dict(state["target"])
+        self.ahead = None
         load_optimizer(self.optimizer, state["optimizer"])
         with torch.no_grad():
             self.alpha.copy_(state["alpha"])

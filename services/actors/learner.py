@@ -51,7 +51,8 @@ class LearnerTimings:
     targets_from_shards: int = 0
     """Updates whose target values came from the replay shards."""
     targets_ahead: int = 0
-    """Updates whose target values the prefetch thread computed during the update before."""
+    """Updates whose target values were computed during the update before: by the prefetch
+    thread, or in a group by the rank while its gradients were reduced."""
 
     def row(self) -> dict[str, float]:
         """The fields as a training row's ``learner_*`` keys."""
@@ -70,15 +71,21 @@ def _free_port() -> int:
 
 
 def batches_per_call(cfg) -> int:
-    """Batches one sample call asks for: ``services.sample_batches``, fewer when that chunk's
-    observations (at most ``full_obs_bytes_per_step`` per row, current and next) would exceed
-    ``CHUNK_BYTES`` (one at a time for the ``paper`` preset's 200 MB batches) or its rows would
-    not fit a shard (``replay.capacity / services.num_shards`` steps); at least one."""
-    B, S = cfg.learning.batch_size, cfg.services.num_shards
+    """Batches one sample call of a learner asks for: ``services.sample_batches``, fewer when
+    that chunk's observations (at most ``full_obs_bytes_per_step`` per row, current and next)
+    would exceed ``CHUNK_BYTES`` (one at a time for the ``paper`` preset's 200 MB batches) or its
+    rows would not fit a shard (``replay.capacity / services.num_shards`` steps); at least one.
+    A batch is the learner's share, ``learning.batch_size / services.num_learners`` rows."""
+    B, S = rows_per_learner(cfg), cfg.services.num_shards
     batch_bytes = 2 * B * full_obs_bytes_per_step(cfg.env)
     shard_steps = max(cfg.env.episode_length, cfg.replay.capacity // S)
     return max(1, min(int(cfg.services.sample_batches), CHUNK_BYTES // batch_bytes,
                       (shard_steps - 1) * S // B))
+
+
+def rows_per_learner(cfg) -> int:
+    """The rows of each batch one learner of the group trains on."""
+    return cfg.learning.batch_size // cfg.services.num_learners
 
 
 def split(total: int, parts: int) -> list[int]:
@@ -165,9 +172,10 @@ class LearnerActor:
         self.wait_seconds = self.update_seconds = 0.0     # waiting for batches / in updates
         self.update_cpu_seconds = 0.0       # the CPU time of this thread in updates
         self.fault = FaultPoint("learner")
+        # (a group's ranks compute the next batch's targets while their gradients reduce)
         self.targets = TargetPrefetch(self.learner, helper_cpus) \
             if helper_cpus and cfg.services.prefetch_targets and hasattr(self.learner, "target_values") \
-            else None
+            and self.world == 1 else None
         self.pending = None           # (the store's set call, its version) not yet answered
         if self.rank == 0:
             self.publish()
@@ -289,9 +297,10 @@ class LearnerActor:
 
     def _next_batch(self, batch_size: int) -> dict[str, Any] | None:
         """The next batch of the current chunk. At its last batch the prefetched chunk is
-        collected, so that the batch after is always at hand (for :class:`TargetPrefetch`), and the
-        calls for the one after that are issued at once: they render while the chunk trains.
-        None when nothing is left and the shards could not serve a whole chunk in time."""
+        collected, so that the batch after is at hand (for :class:`TargetPrefetch` and a group's
+        targets computed ahead; not with chunks of one batch, ``paper``'s), and the calls for
+        the one after that are issued at once: they render while the chunk trains. None when
+        nothing is left and the shards could not serve a whole chunk in time."""
         if len(self.ready) <= 1:
             rows = batch_size * self.chunk
             calls = self.next if self.next is not None else self._issue(rows)
@@ -330,12 +339,15 @@ class LearnerActor:
                progress: float | None) -> dict[str, Any]:
         if progress is not None:
             self.learner.set_progress(progress)
-        rows = self.cfg.learning.batch_size // self.world       # this rank's share of a batch
+        rows = rows_per_learner(self.cfg)                       # this rank's share of a batch
         done, lags = 0, []
+        agreed = False       # a group's last update carried every rank's vote for this one
         while True:
-            going = done < max_updates and time.monotonic() - started < max_seconds
-            batch = self._next_batch(rows) if going else None
-            if not group_agrees(batch is not None):   # every rank updates, or none does
+            if done >= max_updates and not agreed:
+                break             # the same on every rank: no agreement needed to stop
+            going = time.monotonic() - started < max_seconds
+            batch = self._next_batch(rows) if going or agreed else None
+            if not agreed and not group_agrees(batch is not None):   # every rank, or none
                 if batch is not None:
                     self.ready.appendleft(batch)
                 break
@@ -348,6 +360,13 @@ class LearnerActor:
                         and self.learner.target_kept_by_next_update():
                     following = None             # its values come with it: nothing to compute
                 self.stats = self.targets.update(batch, following, next_q=given)
+            elif self.world > 1:
+                # the next batch's targets while the gradients reduce; giving it votes for the
+                # next update in the same all-reduce (no group_agrees before it)
+                more = done + 1 < max_updates and time.monotonic() - started < max_seconds
+                following = self.ready[0] if self.ready and more else None
+                self.stats = self.learner.update(batch, ahead=following)
+                agreed = self.learner.group_goes_on
             else:
                 self.stats = self.learner.update(batch, next_q=given)
             self.update_seconds += time.monotonic() - computed
@@ -367,7 +386,8 @@ class LearnerActor:
                 "sample_failures": self.sample_failures, "seconds": time.monotonic() - started,
                 "timings": LearnerTimings(
                     self.wait_seconds, self.update_seconds, self.update_cpu_seconds,
-                    self.from_shards, self.targets.used if self.targets is not None else 0)}
+                    self.from_shards, self.targets.used if self.targets is not None
+                    else getattr(self.learner, "ahead_used", 0))}
 
     def _given(self, batch: dict[str, Any]):
         """The batch's target values from the shards, if of the learner's current target."""
@@ -397,4 +417,4 @@ class LearnerActor:
             return None
 
 
-__all__ = ["LearnerActor", "LearnerTimings", "batches_per_call", "split"]
+__all__ = ["LearnerActor", "LearnerTimings", "batches_per_call", "rows_per_learner", "split"]

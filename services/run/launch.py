@@ -186,7 +186,7 @@ def build_service(cfg: Config, run: RunDir, resume: bool, plan: CorePlan | None 
     answers."""
     from sagmcs.train.builder import Builder
     from services.actors.evaluator import EvaluatorActor
-    from services.actors.learner import LearnerActor, batches_per_call
+    from services.actors.learner import LearnerActor, batches_per_call, rows_per_learner
     from services.actors.replay_shard import ReplayShard, shard_capacity
     from services.actors.rollout import RolloutActor
     from services.actors.weights import WeightsStore
@@ -195,7 +195,7 @@ def build_service(cfg: Config, run: RunDir, resume: bool, plan: CorePlan | None 
     hidden = Builder(cfg).recurrent_size
     capacity = shard_capacity(cfg, S, hidden)
     spi = cfg.replay.samples_per_insert
-    per_call = -(-ln.batch_size * batches_per_call(cfg) // S)      # rows a shard renders per call
+    per_call = -(-rows_per_learner(cfg) * batches_per_call(cfg) // S)   # rows a shard renders a call
     min_size = max(-(-cfg.replay.min_size // S), per_call + 1)
     error_buffer = max(spi * max(cfg.services.envs_per_actor * cfg.env.episode_length,
                                  ln.batch_size) * 2.0, 2.0 * per_call)

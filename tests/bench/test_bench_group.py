@@ -28,6 +28,7 @@ def test_bench_learner_group_reports_each_size_and_the_all_reduce():
     assert one["rows_per_learner"] == 2 * two["rows_per_learner"] == report["batch_size"]
     assert two["updates"] > 0 and two["updates_per_s"] > 0 and two["allreduce_ms"] > 0
     assert two["allreduce_bytes"] == one["allreduce_bytes"] > 0 and "allreduce_ms" not in one
+    assert two["targets_ahead"] > 0 and one["targets_ahead"] == 0   # the group's overlap ran
 
 
 def test_rounds_without_learners_is_one_line_and_exit_2():

@@ -48,21 +48,32 @@ def rank_main(rank: int, port: int, synced: bool, out) -> None:
     join_group(rank, 2, "127.0.0.1", port)
     try:
         if not synced:                # the planted fault: the group exists, nothing is reduced
-            import sagmcs.learning.learner as module
-            module.data_parallel = lambda model: model
-            module.average_gradient = lambda parameter: None
+            from sagmcs.learning.group import GradientAverage
+            GradientAverage.start = lambda self, vote=True: setattr(self, "vote", vote)
+            GradientAverage.finish = lambda self: self.vote
         torch.manual_seed(rank + 1)   # different initial weights: the group must even them out
         learner = make_learner(cfg)
-        steps = []
-        for batch in batches(cfg):
+        steps, shares, votes = [], [batch_share(b, rank, 2) for b in batches(cfg)], []
+        for i, share in enumerate(shares):
             assert group_agrees(True)
-            learner.update(batch_share(batch, rank, 2))
+            # the next share's target values while the gradients reduce, as the actor does;
+            # rank 1 gives no next share at the third update (so it computes the fourth's
+            # targets in the fourth, rank 0 ahead), both none at the last
+            following = shares[i + 1] if i + 1 < len(shares) and (rank, i) != (1, 2) else None
+            learner.update(share, ahead=following)
+            votes.append(learner.group_goes_on)
             steps.append(snapshot(learner))
+            # computed ahead when given, except before a target copy (every 2nd update here)
+            assert (learner.ahead is not None) == (following is not None and i % 2 == 0)
+        assert learner.ahead_used == (2 if rank == 0 else 1)
+        if synced:                    # the vote rides in the gradients' all-reduce
+            assert votes == [True, True, False, False], votes
         out.put((rank, steps))
         leave_group()
     except BaseException:
         import traceback
         traceback.print_exc()
+        out.put((rank, None))         # the test fails at once, not at the queue's timeout
         exit_rank(out, 1)
     exit_rank(out, 0)
 
@@ -75,6 +86,7 @@ def run_group(synced: bool) -> dict[int, list]:
         p.start()
     try:
         results = dict(out.get(timeout=180) for _ in procs)
+        assert all(steps is not None for steps in results.values()), "a rank failed"
     finally:
         for p in procs:
             p.join(timeout=60)

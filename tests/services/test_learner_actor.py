@@ -26,6 +26,13 @@ def test_large_batches_come_fewer_per_call_and_never_none():
     assert batches_per_call(cfg) == min(8, CHUNK_BYTES // per_batch) < 8
 
 
+def test_a_group_rank_sizes_its_chunk_by_its_share_of_the_batch():
+    # paper-cpu's 64-row batches come one per call; a rank of two takes 32-row shares two per
+    # call, so its next share is at hand while it trains (its targets computed ahead)
+    assert batches_per_call(load_config("paper-cpu")) == 1
+    assert batches_per_call(load_config("paper-cpu", ["services.num_learners=2"])) == 2
+
+
 def test_a_chunk_never_asks_a_shard_for_more_rows_than_it_holds():
     cfg = load_config("tiny", ["replay.capacity=100", "replay.min_size=20"])   # 50 steps a shard
     k = batches_per_call(cfg)
