@@ -31,14 +31,21 @@ import torch.distributed as dist
 GROUP_TIMEOUT_S = 120.0
 
 
+def group_backend(device: torch.device | str = "cpu") -> str:
+    """The ``torch.distributed`` backend for learners on ``device``: gloo on a CPU; on a GPU NCCL
+    for CUDA tensors (the gradients) beside gloo for CPU ones (:func:`group_agrees`' vote), one
+    process group with both (NCCL refuses CPU tensors; gloo reduces CUDA ones through the host)."""
+    if torch.device(device).type == "cuda" and dist.is_nccl_available():
+        return "cpu:gloo,cuda:nccl"
+    return "gloo"
+
+
 def join_group(rank: int, world_size: int, host: str, port: int, backend: str | None = None,
-               timeout_s: float = GROUP_TIMEOUT_S) -> None:
+               timeout_s: float = GROUP_TIMEOUT_S, device: torch.device | str = "cpu") -> None:
     """Joins the process group of ``world_size`` ranks rendezvousing at ``host:port`` (rank 0
-    listens there); ``backend`` None: NCCL where CUDA is in use, else gloo."""
-    if backend is None:
-        backend = "nccl" if torch.cuda.is_available() and torch.cuda.is_initialized() else "gloo"
-    dist.init_process_group(backend, init_method=f"tcp://{host}:{int(port)}", rank=int(rank),
-                            world_size=int(world_size),
+    listens there); ``backend`` None: :func:`group_backend` of the learners' ``device``."""
+    dist.init_process_group(backend or group_backend(device), init_method=f"tcp://{host}:{int(port)}",
+                            rank=int(rank), world_size=int(world_size),
                             timeout=datetime.timedelta(seconds=timeout_s))
 
 
@@ -177,5 +184,5 @@ def gradient_bytes(model: torch.nn.Module) -> int:
     return sum(p.numel() * p.element_size() for p in model.parameters() if p.requires_grad)
 
 
-__all__ = ["join_group", "leave_group", "exit_rank", "in_group", "group_size", "group_rank", "group_agrees",
+__all__ = ["group_backend", "join_group", "leave_group", "exit_rank", "in_group", "group_size", "group_rank", "group_agrees",
            "batch_share", "GradientAverage", "gradient_bytes", "GROUP_TIMEOUT_S"]

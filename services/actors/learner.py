@@ -22,6 +22,7 @@ import numpy as np
 import ray
 
 from sagmcs.learning.group import group_agrees, join_group
+from sagmcs.learning.learner import learner_device
 from sagmcs.learning.targets import given_target_values, strip_target_values
 from sagmcs.replay import deal_batches, full_obs_bytes_per_step
 from sagmcs.train import checkpoint as ckpt
@@ -144,7 +145,7 @@ class LearnerActor:
                     cfg, run_dir, store, shards, publish_every, resume, sample_timeout,
                     version_floor, threads, gpus=gpus, rank=r, group=group)
                     for r in range(1, self.world)]
-            join_group(self.rank, self.world, *group)
+            join_group(self.rank, self.world, *group, device=learner_device(cfg.learning.device))
         self.checkpoints = Path(run_dir) / "checkpoints"
         self.store, self.shards = store, list(shards)
         self.publish_every = max(1, int(publish_every))

@@ -143,3 +143,13 @@ def test_a_batch_share_is_its_rows_of_every_array():
     assert half["gamma"] == 0.99
     with pytest.raises(ValueError, match="split evenly"):
         batch_share(batch, 0, 3)
+
+
+def test_the_backend_is_gloo_on_a_cpu_and_nccl_beside_gloo_on_a_gpu(monkeypatch):
+    import torch.distributed as dist
+    from sagmcs.learning.group import group_backend
+    assert group_backend("cpu") == group_backend(torch.device("cpu")) == "gloo"
+    monkeypatch.setattr(dist, "is_nccl_available", lambda: True)
+    assert group_backend("cuda") == group_backend(torch.device("cuda", 0)) == "cpu:gloo,cuda:nccl"
+    monkeypatch.setattr(dist, "is_nccl_available", lambda: False)      # a torch built without it
+    assert group_backend("cuda") == "gloo"
