@@ -30,14 +30,14 @@ env-demo: $(STAMP)
 	$(BIN)/sagmcs env rollout --preset paper --policy greedy --episodes 8 --render out/env-demo.gif
 
 # Tests run in a shuffled order (pytest-randomly) that TEST_SEED fixes: `make test TEST_SEED=2`
-# runs another order; each must pass. Two xdist workers (TEST_WORKERS=0: one process): the
-# Ray-cluster tests run one after another on one of them, the rest on the other
-# (tests/conftest.py, pytest_collection_modifyitems).
+# runs another order; each must pass. Two xdist workers (TEST_WORKERS=0: one process): most
+# Ray-cluster tests run one after another on one of them, the rest on the other, which then
+# takes the last few Ray files (tests/conftest.py, pytest_collection_modifyitems).
 TEST_SEED ?= 1
 TEST_WORKERS ?= 2
 test: $(STAMP)
 	$(BIN)/python -m pytest -p randomly --randomly-seed=$(TEST_SEED) --durations=25 \
-		-n $(TEST_WORKERS) --dist loadgroup
+		-n $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder
 
 # Mutation testing of the learning maths, replay and reward/physics ([tool.mutmut] in
 # pyproject.toml; docs/testing.md has the score): slow (about 20 minutes on 2 cores), not part of CI.

@@ -193,18 +193,34 @@ RAY_CLUSTER_FILES = frozenset({
     "test_bench_soak.py", "test_bench_system.py", "test_chaos.py", "test_experiment.py",
     "test_launcher_cli.py", "test_learner_group.py", "test_listening_sockets.py",
     "test_ray_training.py"})
+#: Those of :data:`RAY_CLUSTER_FILES` that run last, on the worker that has run the rest.
+RAY_CLUSTER_LAST_FILES = frozenset({"test_bench_soak.py", "test_experiment.py",
+                                    "test_listening_sockets.py"})
+
+
+def _place(item) -> tuple[str, int]:
+    """(xdist group, rank in the run order) of a test."""
+    name = item.path.name
+    if name in RAY_CLUSTER_LAST_FILES:
+        return "ray-cluster-last", 2
+    if name in RAY_CLUSTER_FILES:
+        return "ray-cluster", 0
+    return item.nodeid.split("::")[0], 1
 
 
 @pytest.hookimpl(trylast=True)
 def pytest_collection_modifyitems(config, items):
-    """`make test` runs on two xdist workers with ``--dist loadgroup``, each group a unit that
-    one worker runs: every module is a group (its module fixtures are built once), and the files
-    of :data:`RAY_CLUSTER_FILES` are one group together, put first (after pytest-randomly's
-    shuffle), so that one worker runs the Ray clusters one after another from the start while
-    the other runs the rest: never two clusters at once. (Two Ray groups side by side were
-    measured too: 800 s against 885 s, with the chaos test 156 s instead of 118; one cluster at a
-    time is the regime the Ray tests' bounds were written for.)"""
+    """`make test` runs on two xdist workers with ``--dist loadgroup --no-loadscope-reorder``,
+    each group a unit that one worker runs, in the order of the collection: every module is a
+    group (its module fixtures are built once); the files of :data:`RAY_CLUSTER_FILES` are two
+    groups. The first is put first (after pytest-randomly's shuffle), so that one worker runs
+    its Ray clusters one after another from the start while the other runs the modules without
+    Ray; the second (:data:`RAY_CLUSTER_LAST_FILES`, about 3 minutes) is put last, so that the
+    worker done with those modules takes it while the first group ends: two clusters at once
+    only then. (One Ray group kept one worker busy 16 minutes of a 16-minute suite while the
+    other was done with the rest after about 10, AVX512-BF16 EPYC, 2026-12-24; two Ray groups
+    side by side from the start were measured too: 800 s against 885 s, with the chaos test 156 s
+    instead of 118.)"""
     for item in items:
-        ray = item.path.name in RAY_CLUSTER_FILES
-        item.add_marker(pytest.mark.xdist_group("ray-cluster" if ray else item.nodeid.split("::")[0]))
-    items.sort(key=lambda item: item.path.name not in RAY_CLUSTER_FILES)     # stable
+        item.add_marker(pytest.mark.xdist_group(_place(item)[0]))
+    items.sort(key=lambda item: _place(item)[1])     # stable

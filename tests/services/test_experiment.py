@@ -19,7 +19,8 @@ from sagmcs.train import checkpoint as ckpt
 
 pytestmark = pytest.mark.slow
 
-SETS = ["learning.episodes=400", "env.episode_length=10", "replay.min_size=20",
+EPISODES = 200
+SETS = [f"learning.episodes={EPISODES}", "env.episode_length=10", "replay.min_size=20",
         "learning.batch_size=8", "eval.episodes=2", "eval.interval_updates=40",
         "replay.samples_per_insert=1.6"]
 TRIALS = ("dropout-0.5/seed0", "dropout-0/seed0")
@@ -61,7 +62,7 @@ def test_grid_runs_is_interrupted_resumes_and_reports(tmp_path):
     states = json.loads(stdout.strip().splitlines()[-1])["trials"]
     assert states[TRIALS[0]] == "interrupted", states
     interrupted = ckpt.load_checkpoint(first)[1]["counters"]
-    assert 0 < interrupted["episodes"] < 400
+    assert 0 < interrupted["episodes"] < EPISODES
 
     status = subprocess.run(sagmcs("experiment", "status", str(out), "--json"),
                             capture_output=True, text=True, timeout=120)
@@ -75,7 +76,7 @@ def test_grid_runs_is_interrupted_resumes_and_reports(tmp_path):
         rows = records(out / trial, "training.jsonl")
         episodes = [r["episode"] for r in rows]
         assert episodes == sorted(episodes) and len(set(episodes)) == len(episodes), episodes
-        assert episodes[-1] == 400
+        assert episodes[-1] == EPISODES
         evals = [r["updates"] for r in records(out / trial, "evaluations.jsonl")]
         assert evals == sorted(evals)
     # the same command once more has nothing left to do; another grid there is refused
