@@ -32,6 +32,10 @@ def machine_info() -> dict[str, str]:
     try:
         commit = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
                                 capture_output=True, text=True, timeout=5).stdout.strip()
+        changed = subprocess.run(["git", "-C", str(root), "diff", "--quiet", "HEAD", "--"],
+                                 capture_output=True, timeout=5).returncode == 1
+        if commit and changed:        # a figure of code that no commit holds says so
+            commit += "+changes"
     except (OSError, subprocess.TimeoutExpired):
         commit = ""
     cpu = platform.processor() or platform.machine()

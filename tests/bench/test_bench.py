@@ -61,3 +61,17 @@ def test_the_matmul_peak_stops_at_the_probe_for_a_precision_too_slow_to_be_a_pea
     peak = bench.matmul_peak(("fp32",))
     assert timed == sizes_timed
     assert peak["fp32"] == pytest.approx(2 * 256 ** 3 / seconds_per_probe_call / 1e9)
+
+
+def test_machine_info_names_the_commit_and_whether_the_tree_differs_from_it():
+    import subprocess
+    from pathlib import Path
+
+    from sagmcs.bench import machine_info
+    root = Path(__file__).resolve().parents[2]
+    head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
+                          capture_output=True, text=True).stdout.strip()
+    if not head:
+        pytest.skip("not a git checkout")
+    changed = subprocess.run(["git", "-C", str(root), "diff", "--quiet", "HEAD", "--"]).returncode
+    assert machine_info()["commit"] == head + ("+changes" if changed else "")
