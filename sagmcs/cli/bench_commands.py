@@ -84,10 +84,13 @@ def _bench_learner_group(cfg, args) -> int:
     print_rows(f"learner group benchmark, preset {cfg.preset}, batch {report['batch_size']}, one "
                f"thread per learner, median of {report['rounds']} round(s) ({report['cpu']}, commit "
                f"{report['commit']})",
-               ("learners", "updates/s", "speed-up", "ms/update", "all-reduce MB", "all-reduce ms"),
+               ("learners", "updates/s", "speed-up", "ms/update", "all-reduce MB", "all-reduce ms",
+                "waiting in it, per rank"),
                ((str(r["learners"]), f"{r['updates_per_s']:.2f}", opt(r["speedup"], ".2f"),
                  f"{r['ms_per_update']:.1f}", f"{r['allreduce_bytes'] / 1e6:.2f}",
-                 opt(r.get("allreduce_ms"), ".2f")) for r in report["runs"]))
+                 opt(r.get("allreduce_ms"), ".2f"),
+                 " / ".join(f"{w:.0%}" for w in r["rank_wait_share"]) if "rank_wait_share" in r
+                 else "–") for r in report["runs"]))
     return 0
 
 

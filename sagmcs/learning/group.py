@@ -21,6 +21,7 @@ pass (``DistributedDataParallel``'s buckets) would spend idle, does work the nex
 from __future__ import annotations
 
 import datetime
+import time
 from typing import Any
 
 import numpy as np
@@ -138,6 +139,7 @@ class GradientAverage:
         self.world = group_size()
         self.flat: torch.Tensor | None = None
         self.work = None
+        self.wait_s = 0.0      # seconds :meth:`finish` waited: the all-reduce and slower ranks
         if self.world > 1:
             with torch.no_grad():
                 weights = torch.cat([p.detach().reshape(-1) for p in self.parameters])
@@ -164,7 +166,9 @@ class GradientAverage:
         """Waits for the all-reduce; returns whether every rank voted to go on."""
         if self.work is None:
             return self.vote
+        started = time.perf_counter()
         self.work.wait()
+        self.wait_s += time.perf_counter() - started
         self.work = None
         votes = int(round(float(self.flat[-1])))
         self.flat.div_(self.world)
