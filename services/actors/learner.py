@@ -54,6 +54,9 @@ class LearnerTimings:
     targets_ahead: int = 0
     """Updates whose target values were computed during the update before: by the prefetch
     thread, or in a group by the rank while its gradients were reduced."""
+    group_wait_s: float = 0.0
+    """Of the update seconds, those rank 0 of a learner group waited in the gradients'
+    all-reduce: for it and for slower ranks (0 for one learner)."""
 
     def row(self) -> dict[str, float]:
         """The fields as a training row's ``learner_*`` keys."""
@@ -388,7 +391,8 @@ class LearnerActor:
                 "timings": LearnerTimings(
                     self.wait_seconds, self.update_seconds, self.update_cpu_seconds,
                     self.from_shards, self.targets.used if self.targets is not None
-                    else getattr(self.learner, "ahead_used", 0))}
+                    else getattr(self.learner, "ahead_used", 0),
+                    getattr(getattr(self.learner, "averaged", None), "wait_s", 0.0))}
 
     def _given(self, batch: dict[str, Any]):
         """The batch's target values from the shards, if of the learner's current target."""

@@ -57,7 +57,8 @@ TRAINING_COUNTERS = {"env_steps": "sagmcs_env_steps_total", "episodes": "sagmcs_
                      "updates": "sagmcs_learner_updates_total",
                      "actor_restarts": "sagmcs_actor_restarts_total",
                      "learner_update_s": "sagmcs_learner_update_seconds_total",
-                     "learner_wait_s": "sagmcs_learner_wait_seconds_total"}
+                     "learner_wait_s": "sagmcs_learner_wait_seconds_total",
+                     "learner_group_wait_s": "sagmcs_learner_group_wait_seconds_total"}
 
 
 def _number(value: Any) -> float | None:
@@ -121,10 +122,15 @@ class MetricsExporter:
         self.learner_wait_seconds = Counter(
             "sagmcs_learner_wait_seconds", "Seconds the learner waited for replay batches "
             "(rate limiter, empty or restarting shards)", registry=r)
+        self.learner_group_wait_seconds = Counter(
+            "sagmcs_learner_group_wait_seconds", "Of the update seconds, those the learner (rank 0 "
+            "of a learner group) waited in the gradients' all-reduce, for it and for slower ranks",
+            registry=r)
         self._counters = {"env_steps": self.env_steps, "episodes": self.episodes,
                           "updates": self.updates, "actor_restarts": self.actor_restarts,
                           "learner_update_s": self.learner_update_seconds,
-                          "learner_wait_s": self.learner_wait_seconds}
+                          "learner_wait_s": self.learner_wait_seconds,
+                          "learner_group_wait_s": self.learner_group_wait_seconds}
         self._totals = {k: 0.0 for k in self._counters}
         self._gauges = {"loss": self.learner_loss, "alpha": self.learner_alpha,
                         "entropy": self.policy_entropy, "weights_version": self.weights_version}
@@ -155,7 +161,8 @@ class MetricsExporter:
 
         - ``loss``, ``alpha``, ``entropy``, ``weights_version``: gauges;
         - ``env_steps``, ``episodes`` (or ``episode``), ``updates``, ``actor_restarts``,
-          ``learner_update_s``, ``learner_wait_s``: running totals for the counters;
+          ``learner_update_s``, ``learner_wait_s``, ``learner_group_wait_s``: running totals for
+          the counters;
         - ``replay_size``: an int (one shard, "0") or a mapping shard → size;
         - ``policy_lag``: an iterable of lags (versions) to observe.
         """

@@ -76,6 +76,9 @@ def test_a_killed_rank_takes_the_group_back_to_its_checkpoint(cluster, tmp_path)
         values = [r[key] for r in rows]
         assert values == sorted(values), (key, values)
     assert rows[-1]["restarts"]["learner"] == 1
+    # rank 0's seconds in the group's all-reduce: some, and a part of its update seconds
+    waits = [(r["learner_group_wait_s"], r["learner_update_s"]) for r in rows]
+    assert any(w > 0 for w, _ in waits) and all(0 <= w <= u for w, u in waits), waits
     assert result.final is not None
     latest = ckpt.load_checkpoint(run / "checkpoints" / "latest.pt")[1]["counters"]
     assert latest["episodes"] == 48 and latest["weights_version"] >= rows[-1]["weights_version"]

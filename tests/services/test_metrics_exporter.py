@@ -26,6 +26,7 @@ REQUIRED = {  # DESIGN §4.4 and the learner's time, name as exposed → type
     "sagmcs_replay_size": "gauge", "sagmcs_weights_version": "gauge",
     "sagmcs_policy_lag": "histogram", "sagmcs_actor_restarts_total": "counter",
     "sagmcs_learner_update_seconds_total": "counter", "sagmcs_learner_wait_seconds_total": "counter",
+    "sagmcs_learner_group_wait_seconds_total": "counter",
     # behaviour diagnostics of the latest evaluation
     "sagmcs_eval_drained_share": "gauge", "sagmcs_eval_station_visits": "gauge",
     "sagmcs_eval_collisions": "gauge", "sagmcs_eval_reward_term": "gauge",
@@ -162,12 +163,15 @@ def test_counters_follow_totals(exporter):
     exporter.update_from_training({"env_steps": 50})                                 # backwards
     exporter.update_from_training({"env_steps": 160, "updates": float("nan"), "loss": "x"})
     exporter.update_from_training({"learner_update_s": 2.5, "learner_wait_s": 0.25})
-    exporter.update_from_training({"learner_update_s": 4.0, "learner_wait_s": 0.25})
+    exporter.update_from_training({"learner_update_s": 4.0, "learner_wait_s": 0.25,
+                                   "learner_group_wait_s": 0.5})
     fams = families(scrape(port))
     assert samples(fams["sagmcs_learner_update_seconds_total"])[
         ("sagmcs_learner_update_seconds_total", ())] == 4.0
     assert samples(fams["sagmcs_learner_wait_seconds_total"])[
         ("sagmcs_learner_wait_seconds_total", ())] == 0.25
+    assert samples(fams["sagmcs_learner_group_wait_seconds_total"])[
+        ("sagmcs_learner_group_wait_seconds_total", ())] == 0.5
     assert samples(fams["sagmcs_env_steps_total"])[("sagmcs_env_steps_total", ())] == 160
     assert samples(fams["sagmcs_episodes_total"])[("sagmcs_episodes_total", ())] == 10
     assert samples(fams["sagmcs_learner_updates_total"])[("sagmcs_learner_updates_total", ())] == 5
