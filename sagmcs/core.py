@@ -85,6 +85,12 @@ class Learner(abc.ABC):
             for group in optimizer.param_groups:
                 group["lr"] = lr * scale
 
+    @property
+    def group_wait_s(self) -> float:
+        """Seconds this learner has waited for its learner group's gradient averaging (for the
+        all-reduce and for slower ranks); 0 outside a group."""
+        return 0.0
+
     def scheduled_optimizers(self) -> list[tuple[Any, float]]:
         """(optimizer, base learning rate) pairs that :meth:`set_progress` scales."""
         return []

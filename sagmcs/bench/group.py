@@ -55,8 +55,7 @@ def _rank(rank: int, world: int, port: int, cfg: Config, seconds: float, shift: 
                    for _ in range(8)]
         for batch in batches[:2]:                                   # warm-up
             learner.update(batch)
-        learner.averaged.wait_s = 0.0
-        updates, started = 0, time.perf_counter()
+        updates, started, waited = 0, time.perf_counter(), learner.group_wait_s
         if world == 1:
             while time.perf_counter() - started < seconds:
                 learner.update(batches[updates % len(batches)])
@@ -72,7 +71,7 @@ def _rank(rank: int, world: int, port: int, cfg: Config, seconds: float, shift: 
             going = learner.group_goes_on
         elapsed = time.perf_counter() - started
         row: dict[str, Any] = {"rank": rank, "core": core,
-                               "wait_share": learner.averaged.wait_s / elapsed}
+                               "wait_share": (learner.group_wait_s - waited) / elapsed}
         if rank == 0:
             row.update({"learners": world, "updates": updates, "updates_per_s": updates / elapsed,
                         "ms_per_update": 1e3 * elapsed / max(updates, 1),

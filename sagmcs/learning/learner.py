@@ -192,6 +192,10 @@ class QLearner(Learner):
         """A CPU copy of the target network's weights (for :class:`~sagmcs.learning.targets.TargetNetwork`)."""
         return _cpu_copy(self.target)
 
+    @property
+    def group_wait_s(self) -> float:
+        return self.averaged.wait_s
+
     def target_kept_by_next_update(self) -> bool:
         """Whether the next :meth:`update` leaves the target network as it is (no copy after it)."""
         return (self.updates + 1) % self.cfg.learning.target_update_interval != 0

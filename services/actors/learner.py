@@ -392,7 +392,7 @@ class LearnerActor:
                     self.wait_seconds, self.update_seconds, self.update_cpu_seconds,
                     self.from_shards, self.targets.used if self.targets is not None
                     else getattr(self.learner, "ahead_used", 0),
-                    getattr(getattr(self.learner, "averaged", None), "wait_s", 0.0))}
+                    self.learner.group_wait_s)}
 
     def _given(self, batch: dict[str, Any]):
         """The batch's target values from the shards, if of the learner's current target."""
