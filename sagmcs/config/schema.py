@@ -181,6 +181,10 @@ class ModelConfig:
     """Graph-attention layers (0, 1 or 2)."""
     multiscale: bool = True
     """CNN encoders; False = MLP on the flattened window (the -ms ablation)."""
+    local_first_stride: int = 1
+    """Stride of the local window CNN's first conv (ms-SDRGN): 1 = the paper's; 2 keeps every
+    window cell in some 3×3 kernel's reach and quarters the CNN's activations and FLOPs (the
+    largest part of a learner update at scale 1: docs/benchmarks.md)."""
     recurrent: bool = True
     """GRU memory; False = Linear+ReLU (the -GRU ablation)."""
     soft: bool = True

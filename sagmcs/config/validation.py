@@ -94,6 +94,8 @@ def validate(cfg: Config) -> None:
     for name in ("hidden", "heads", "head_dim"):
         _positive_int(m, "model", name)
     _check(m.gat_layers in (0, 1, 2), "model.gat_layers", f"must be 0, 1 or 2, got {m.gat_layers}")
+    _check(m.local_first_stride in (1, 2), "model.local_first_stride",
+           f"must be 1 or 2, got {m.local_first_stride}")
 
     ln = cfg.learning
     _check(0.0 <= ln.gamma <= 1.0, "learning.gamma", f"must be in [0, 1], got {ln.gamma}")
