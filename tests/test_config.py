@@ -160,6 +160,13 @@ def test_exponent_notation_without_a_dot_is_a_number():
         load_config("tiny", ["model.kind=1e3"])
 
 
+def test_local_first_stride_is_one_or_two():
+    assert load_config("tiny").model.local_first_stride == 1          # the paper's
+    assert load_config("tiny", ["model.local_first_stride=2"]).model.local_first_stride == 2
+    with pytest.raises(ConfigError, match=r"^model\.local_first_stride: must be 1 or 2, got 3"):
+        load_config("tiny", ["model.local_first_stride=3"])
+
+
 def test_stored_configs_with_updates_per_episode_get_the_same_replay_ratio():
     """Configs stored before replay.samples_per_insert was the one replay-ratio knob still load,
     with the ratio their serial trainer obeyed: updates × batch / T."""

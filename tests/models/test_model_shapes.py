@@ -116,8 +116,26 @@ def test_conv_sizes_work_for_small_and_large_grids(window, sat):
     check_outputs(model_for(cfg=cfg), random_input(cfg.env, batch=1), 1, cfg.env.num_uavs)
 
 
+@pytest.mark.parametrize("window", [5, 9, 27])
+def test_local_first_stride_two_quarters_the_local_cnn(window):
+    """model.local_first_stride=2: conv1 strides 2, so the first Linear sees (⌈S/4⌉)² positions
+    instead of (⌈S/2⌉)², and every window cell still changes the encoding."""
+    cfg = load_config("tiny", ["env.scale=1.0", f"env.observation_radius={window // 2}",
+                               "env.coverage_radius=1"])
+    plain, strided = model_for(cfg=cfg), model_for(cfg=cfg, local_first_stride=2)
+    assert [c.stride[0] for c in strided.encoder.local_net.convs[::2]] == [2, 2]
+    quarter, half = -(-window // 4), -(-window // 2)
+    assert strided.encoder.local_net.fcs[0].in_features == 32 * quarter ** 2
+    assert plain.encoder.local_net.fcs[0].in_features == 32 * half ** 2
+    check_outputs(strided, random_input(cfg.env, batch=2), 2, cfg.env.num_uavs)
+    local = torch.rand(4, 3, window, window, requires_grad=True)
+    strided.encoder.local_net(local).sum().backward()
+    assert (local.grad.abs().sum(1) > 0).all()      # no cell falls between the strides
+
+
 @pytest.mark.parametrize("variant", [dict(kind=k) for k in KINDS]
-                         + [dict(shared_satellite=True)] + [dict(v) for v in ABLATIONS.values()])
+                         + [dict(shared_satellite=True), dict(local_first_stride=2)]
+                         + [dict(v) for v in ABLATIONS.values()])
 def test_gradients_reach_every_parameter(variant):
     model = model_for(**variant)
     inp = random_input(TINY.env, batch=4)
