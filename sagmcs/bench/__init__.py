@@ -86,6 +86,11 @@ def _time(fn, min_seconds: float = 1.0, min_calls: int = 3) -> float:
     return (time.perf_counter() - start) / calls
 
 
+#: The fp32 matmul peak (GFLOP/s) that ``*_updates_per_s_normalised`` figures are scaled to: a
+#: core of the AVX2 EPYC VM, where the paper-world issue set its goal of 2.0 updates/s.
+REFERENCE_PEAK_GFLOPS = 60.0
+
+
 def matmul_peak(precisions: tuple[str, ...] = ("fp32", "bf16"), size: int = 2048,
                 probe: int = 256) -> dict[str, float]:
     """Achieved GFLOP/s of a size² matmul in each of ``precisions`` on this machine, now. A
@@ -150,7 +155,9 @@ def bench_inference(cfg: Config, num_envs: int) -> dict[str, float]:
 
 def bench_learner(cfg: Config, seconds: float = 3.0) -> dict[str, float]:
     """Updates/s at the preset's batch size and the GFLOP/s they achieve, fp32 and bf16,
-    next to this machine's matmul peak measured in the same run."""
+    next to this machine's matmul peak measured in the same run, and each rate normalised to a
+    machine of REFERENCE_PEAK_GFLOPS fp32 (updates/s × 60 ÷ this run's fp32 peak; bf16's too, so
+    that its figure says what the bf16 hardware adds)."""
     import torch
     from torch.utils.flop_counter import FlopCounterMode
 
@@ -181,4 +188,7 @@ def bench_learner(cfg: Config, seconds: float = 3.0) -> dict[str, float]:
         out["sample_ms"] = 1e3 * _time(lambda: replay.sample(cfg.learning.batch_size, rng), 0.5)
     for name, value in matmul_peak(tuple(precisions)).items():
         out[f"{name}_matmul_peak_gflops"] = value
+    for name in precisions:
+        out[f"{name}_updates_per_s_normalised"] = (out[f"{name}_updates_per_s"] * REFERENCE_PEAK_GFLOPS
+                                                   / out["fp32_matmul_peak_gflops"])
     return out

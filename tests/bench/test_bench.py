@@ -41,6 +41,8 @@ def test_learner_benchmark_reports_both_precisions_with_the_flops_of_an_update(m
         assert report[f"{name}_updates_per_s"] > 0
         assert report[f"{name}_gflops"] == pytest.approx(
             report["gflop_per_update"] * report[f"{name}_updates_per_s"])
+        assert report[f"{name}_updates_per_s_normalised"] == pytest.approx(   # to 60 GFLOP/s fp32
+            report[f"{name}_updates_per_s"] * 60.0 / report["fp32_matmul_peak_gflops"])
     assert report["gflop_per_update"] > 0.01 and report["sample_ms"] > 0
 
 
