@@ -1,6 +1,8 @@
 """``sagmcs bench soak``: a long distributed run that samples every component's resident memory
-(RSS) and the Ray object store's use at a fixed interval, then reports each one's growth per hour
-(a least-squares slope over the second half, once the replay has filled) and a figure.
+(RSS, and its private part: RSS less the shared pages, such as the Ray object store's mapping
+that a process has touched) and the Ray object store's use at a fixed interval, then reports
+each one's growth per hour (a least-squares slope over the second half, once the replay has
+filled) and a figure.
 
     sagmcs bench soak --preset small --minutes 30 [--interval 60] [--plot soak.png] [--json]
 """
@@ -32,12 +34,16 @@ def object_store_mib() -> float | None:
     return float(m.group(1)) if m else None
 
 
-def rss_mib(pid: int) -> float | None:
+def memory_mib(pid: int) -> tuple[float | None, float | None]:
+    """(RSS, private RSS) of ``pid`` in MiB: private = RSS less its shared resident pages
+    (file-backed and shared memory, e.g. plasma's /dev/shm mapping); (None, None) once gone."""
     import psutil
     try:
-        return psutil.Process(pid).memory_info().rss / MiB
+        info = psutil.Process(pid).memory_info()
     except (psutil.Error, ValueError):
-        return None
+        return None, None
+    shared = getattr(info, "shared", 0)          # Linux: RssFile + RssShmem
+    return info.rss / MiB, (info.rss - shared) / MiB
 
 
 class Sampler:
@@ -54,11 +60,12 @@ class Sampler:
         if now < self.next_at or not row.get("components"):
             return
         self.next_at = now + self.interval
-        rss = {"driver": rss_mib(os.getpid())}
-        for comp in row["components"]:
-            if comp.get("pid"):
-                rss[comp["name"]] = rss_mib(int(comp["pid"]))
-        self.samples.append({"minutes": (now - self.start) / 60, "rss_mib": rss,
+        pids = {"driver": os.getpid()}
+        pids.update((comp["name"], int(comp["pid"])) for comp in row["components"] if comp.get("pid"))
+        memory = {name: memory_mib(pid) for name, pid in pids.items()}
+        self.samples.append({"minutes": (now - self.start) / 60,
+                             "rss_mib": {name: rss for name, (rss, _) in memory.items()},
+                             "private_mib": {name: private for name, (_, private) in memory.items()},
                              "object_store_mib": object_store_mib(),
                              "replay_steps": sum((row.get("replay_size") or {}).values()),
                              "env_steps": row.get("env_steps"), "updates": row.get("updates"),
@@ -76,13 +83,16 @@ def slope_per_hour(points: list[tuple[float, float]]) -> float | None:
     return float(np.polyfit(t, y, 1)[0] * 60)
 
 
-def series(samples: list[dict[str, Any]]) -> dict[str, list[tuple[float, float]]]:
+def series(samples: list[dict[str, Any]], key: str = "rss_mib"
+           ) -> dict[str, list[tuple[float, float]]]:
+    """(minutes, MiB) per component of ``key`` (rss_mib or private_mib); with rss_mib also the
+    object store's use."""
     out: dict[str, list[tuple[float, float]]] = {}
     for s in samples:
-        for name, value in s["rss_mib"].items():
+        for name, value in s.get(key, {}).items():
             if value is not None:
                 out.setdefault(name, []).append((s["minutes"], value))
-        if s["object_store_mib"] is not None:
+        if key == "rss_mib" and s["object_store_mib"] is not None:
             out.setdefault("object store", []).append((s["minutes"], s["object_store_mib"]))
     return out
 
@@ -90,19 +100,28 @@ def series(samples: list[dict[str, Any]]) -> dict[str, list[tuple[float, float]]
 def summarize(samples: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per series: first, last and peak MiB, and growth per hour over the whole run, over its
     second half, and after the replay filled (from the first sample at its largest size: the
-    fill itself is expected growth, within the replay's byte budget)."""
+    fill itself is expected growth, within the replay's byte budget); for a process also its
+    private memory's last MiB and growth after the fill (growth in RSS but not here is pages
+    of shared memory, e.g. the object store's, that it touched)."""
     steps = [s.get("replay_steps", 0) for s in samples]
     full_from = next((s["minutes"] for s, n in zip(samples, steps) if n == max(steps)), None) \
         if steps and max(steps) > 0 else None
+
+    def after_fill(points):
+        return [p for p in points if full_from is not None and p[0] >= full_from]
+    private = series(samples, "private_mib")
     rows = []
     for name, points in series(samples).items():
         half = [p for p in points if p[0] >= points[-1][0] / 2]
-        filled = [p for p in points if full_from is not None and p[0] >= full_from]
+        own = private.get(name)
         rows.append({"name": name, "first_mib": points[0][1], "last_mib": points[-1][1],
                      "peak_mib": max(v for _, v in points),
                      "growth_mib_per_h": slope_per_hour(points),
                      "second_half_growth_mib_per_h": slope_per_hour(half),
-                     "after_fill_growth_mib_per_h": slope_per_hour(filled)})
+                     "after_fill_growth_mib_per_h": slope_per_hour(after_fill(points)),
+                     "private_last_mib": own[-1][1] if own else None,
+                     "private_after_fill_growth_mib_per_h":
+                         slope_per_hour(after_fill(own)) if own else None})
     return rows
 
 
@@ -140,11 +159,15 @@ def plot(report: dict[str, Any], path: str | Path) -> None:
     from sagmcs.files import atomic_write
 
     fig, ax = plt.subplots(figsize=(8, 4.5))
+    private = series(report["samples"], "private_mib")
     for name, points in series(report["samples"]).items():
         t, y = zip(*points)
-        ax.plot(t, y, marker=".", label=name)
+        line, = ax.plot(t, y, marker=".", label=name)
+        if name in private:
+            t, y = zip(*private[name])
+            ax.plot(t, y, linestyle="--", color=line.get_color(), linewidth=0.8)
     ax.set_xlabel("minutes")
-    ax.set_ylabel("MiB (RSS; object store: plasma use)")
+    ax.set_ylabel("MiB (RSS, dashed: private; object store: plasma use)")
     ax.set_title(f"soak, preset {report['preset']}, commit {report['commit']}")
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
@@ -188,11 +211,15 @@ def print_table(report: dict) -> None:
     def rate(x):
         return "–" if x is None else f"{x:+.1f}"
 
+    def mib(x):
+        return "–" if x is None else f"{x:.0f}"
+
     print_rows(f"soak, preset {report['preset']}, {report['minutes']:g} min, replay budget "
                f"{report['replay_budget_mib']:.0f} MiB (commit {report['commit']})",
                ("component", "first MiB", "last MiB", "peak MiB", "MiB/h", "MiB/h 2nd half",
-                "MiB/h replay full"),
+                "MiB/h replay full", "private last MiB", "private MiB/h replay full"),
                ((r["name"], f"{r['first_mib']:.0f}", f"{r['last_mib']:.0f}",
                  f"{r['peak_mib']:.0f}", rate(r["growth_mib_per_h"]),
-                 rate(r["second_half_growth_mib_per_h"]), rate(r["after_fill_growth_mib_per_h"]))
+                 rate(r["second_half_growth_mib_per_h"]), rate(r["after_fill_growth_mib_per_h"]),
+                 mib(r.get("private_last_mib")), rate(r.get("private_after_fill_growth_mib_per_h")))
                 for r in report["summary"]))

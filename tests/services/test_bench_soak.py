@@ -8,7 +8,7 @@ import sys
 import pytest
 from scipy import stats
 
-from services.bench.soak import slope_per_hour, summarize
+from services.bench.soak import memory_mib, slope_per_hour, summarize
 
 
 def test_slope_is_the_least_squares_fit_in_mib_per_hour():
@@ -33,6 +33,30 @@ def test_summary_keeps_a_restarted_component_by_name_and_skips_missing_samples()
     # the replay is full from minute 2: growth after that, (403 − 402) and then (410 − 403)
     filled = {r["name"]: r for r in summarize(samples)}["learner"]["after_fill_growth_mib_per_h"]
     assert filled == pytest.approx(slope_per_hour([(2, 402), (3, 403), (4, 410)]))
+    assert rows["learner"]["private_last_mib"] is None      # samples without the private part
+
+
+def test_private_memory_tells_touched_shared_pages_from_growth_of_the_process_own():
+    """RSS up 60 MiB/h after the fill in both; in one the private part stays flat (shared pages
+    touched), in the other it grows as much (the process's own memory)."""
+    samples = [{"minutes": m, "rss_mib": {"evaluator": 400 + m, "learner": 500 + m},
+                "private_mib": {"evaluator": 300.0, "learner": 450 + m},
+                "object_store_mib": None, "replay_steps": 100} for m in (0, 1, 2, 3)]
+    rows = {r["name"]: r for r in summarize(samples)}
+    assert rows["evaluator"]["after_fill_growth_mib_per_h"] == pytest.approx(60.0)
+    assert rows["evaluator"]["private_after_fill_growth_mib_per_h"] == pytest.approx(0.0)
+    assert rows["learner"]["private_after_fill_growth_mib_per_h"] == pytest.approx(60.0)
+    assert rows["learner"]["private_last_mib"] == 453
+
+
+def test_memory_of_this_process_and_of_a_gone_one():
+    import os
+    import psutil
+    rss, private = memory_mib(os.getpid())
+    assert 0 < private < rss == pytest.approx(psutil.Process().memory_info().rss / 2 ** 20, rel=0.2)
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    assert memory_mib(dead.pid) == (None, None)
 
 
 @pytest.mark.slow
@@ -54,6 +78,7 @@ def test_bench_soak_samples_every_component(tmp_path):
         assert r["first_mib"] >= 0 and r["peak_mib"] >= max(r["first_mib"], r["last_mib"])
         if r["name"] != "object store":
             assert r["first_mib"] > 50       # a Python process with torch: not a stale pid
+            assert 0 < r["private_last_mib"] < r["last_mib"]
     assert png.stat().st_size > 10_000
 
 
@@ -67,11 +92,12 @@ def test_table_has_a_row_per_component_and_dashes_for_missing_rates(capsys):
     from services.bench.soak import print_table
     summary = [{"name": "learner", "first_mib": 500.2, "last_mib": 530.0, "peak_mib": 540.0,
                 "growth_mib_per_h": 12.34, "second_half_growth_mib_per_h": -1.0,
-                "after_fill_growth_mib_per_h": None}]
+                "after_fill_growth_mib_per_h": None, "private_last_mib": 410.4,
+                "private_after_fill_growth_mib_per_h": 0.04}]
     print_table({"preset": "small", "minutes": 30, "replay_budget_mib": 256.0,
                  "commit": "abc1234", "summary": summary})
     out = capsys.readouterr().out
     assert "30 min" in out and "256 MiB" in out
     cells = [[c.strip() for c in line.split("│")[1:-1]] for line in out.splitlines()
              if line.startswith("│")]
-    assert cells == [["learner", "500", "530", "540", "+12.3", "-1.0", "–"]]
+    assert cells == [["learner", "500", "530", "540", "+12.3", "-1.0", "–", "410", "+0.0"]]
