@@ -183,8 +183,9 @@ class ModelConfig:
     """CNN encoders; False = MLP on the flattened window (the -ms ablation)."""
     local_first_stride: int = 1
     """Stride of the local window CNN's first conv (ms-SDRGN): 1 = the paper's; 2 keeps every
-    window cell in some 3×3 kernel's reach and quarters the CNN's activations and FLOPs (the
-    largest part of a learner update at scale 1: docs/benchmarks.md)."""
+    window cell in some 3×3 kernel's reach and quarters the CNN's activations and FLOPs, the
+    largest part of a learner update at scale 1 (1.84× paper-cpu's updates/s), but learned far
+    less there in the same episodes (docs/results.md)."""
     recurrent: bool = True
     """GRU memory; False = Linear+ReLU (the -GRU ablation)."""
     soft: bool = True

@@ -18,13 +18,13 @@ from sagmcs.models.fused import conv_relu, exporting
 
 #: (out_channels, stride) of the k3 convs; padding 1 keeps every window S ≥ 1 valid.
 LOCAL_CONVS = ((16, 1), (32, 2))
+GLOBAL_CONVS = ((16, 1), (32, 2), (32, 1), (64, 2), (64, 2))
 
 
 def local_convs(first_stride: int = 1) -> tuple[tuple[int, int], ...]:
     """LOCAL_CONVS with the first conv's stride set (``model.local_first_stride``)."""
     (channels, _), *rest = LOCAL_CONVS
     return ((channels, first_stride), *rest)
-GLOBAL_CONVS = ((16, 1), (32, 2), (32, 1), (64, 2), (64, 2))
 
 
 def mlp(in_dim: int, widths: Sequence[int]) -> nn.Sequential:
