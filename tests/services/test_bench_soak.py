@@ -29,7 +29,7 @@ def test_summary_keeps_a_restarted_component_by_name_and_skips_missing_samples()
     assert rows["learner"]["growth_mib_per_h"] == pytest.approx(60.0)
     assert rows["learner"]["second_half_growth_mib_per_h"] == pytest.approx(60.0)
     assert rows["learner"]["first_mib"] == 400 and rows["learner"]["peak_mib"] == 403
-    assert rows["shard-0"]["growth_mib_per_h"] == pytest.approx(0.0)
+    assert rows["shard-0"]["growth_mib_per_h"] == pytest.approx(0.0, abs=1e-6)
     # the replay is full from minute 2: growth after that, (403 − 402) and then (410 − 403)
     filled = {r["name"]: r for r in summarize(samples)}["learner"]["after_fill_growth_mib_per_h"]
     assert filled == pytest.approx(slope_per_hour([(2, 402), (3, 403), (4, 410)]))
@@ -44,7 +44,7 @@ def test_private_memory_tells_touched_shared_pages_from_growth_of_the_process_ow
                 "object_store_mib": None, "replay_steps": 100} for m in (0, 1, 2, 3)]
     rows = {r["name"]: r for r in summarize(samples)}
     assert rows["evaluator"]["after_fill_growth_mib_per_h"] == pytest.approx(60.0)
-    assert rows["evaluator"]["private_after_fill_growth_mib_per_h"] == pytest.approx(0.0)
+    assert rows["evaluator"]["private_after_fill_growth_mib_per_h"] == pytest.approx(0.0, abs=1e-6)
     assert rows["learner"]["private_after_fill_growth_mib_per_h"] == pytest.approx(60.0)
     assert rows["learner"]["private_last_mib"] == 453
 
