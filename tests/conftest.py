@@ -194,8 +194,8 @@ RAY_CLUSTER_FILES = frozenset({
     "test_launcher_cli.py", "test_learner_group.py", "test_listening_sockets.py",
     "test_ray_training.py"})
 #: Those of :data:`RAY_CLUSTER_FILES` that run last, on the worker that has run the rest.
-RAY_CLUSTER_LAST_FILES = frozenset({"test_bench_soak.py", "test_experiment.py",
-                                    "test_listening_sockets.py"})
+RAY_CLUSTER_LAST_FILES = frozenset({"test_bench_soak.py", "test_bench_system.py",
+                                    "test_experiment.py", "test_listening_sockets.py"})
 
 
 def _place(item) -> tuple[str, int]:
