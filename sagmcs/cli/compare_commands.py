@@ -37,18 +37,19 @@ def _policies(args):
     """[(label, config, payload or None, reference policy name or None)] in the given order,
     all on the world config of the first checkpoint (or of --preset/--config/--set)."""
     from sagmcs.config import load_config
-    from sagmcs.deploy.onnx_policy import load_policy   # a .pt or .onnx file
     checkpoints = args.checkpoint or []
     if not checkpoints and not args.policy:
         raise UsageError("compare: give at least one --checkpoint PATH or --policy random|greedy")
+    if not checkpoints and not (args.preset or args.config or args.set):
+        raise UsageError("compare: give --preset (or --config) when comparing reference policies only")
+    if checkpoints:
+        from sagmcs.deploy.onnx_policy import load_policy   # a .pt or .onnx file (torch)
     loaded = [(path, *load_policy(path)) for path in checkpoints]
     if args.preset or args.config or args.set:
         base = load_config(args.config or args.preset or (loaded[0][1] if loaded else "paper"),
                            args.set or [])
-    elif loaded:
-        base = loaded[0][1]
     else:
-        raise UsageError("compare: give --preset (or --config) when comparing reference policies only")
+        base = loaded[0][1]
     out, taken = [], set()
     for path, stored, _ in loaded:
         # the shield acts on the network's output: one load serves every --shield variant
@@ -68,18 +69,19 @@ def _policies(args):
 
 
 def cmd_compare(args) -> int:
+    from sagmcs.seeds import check_eval_seed
+
+    check_eval_seed(args.seed, -(-args.episodes // 64))      # bad input first, before torch
+    if args.dropout is not None and not 0.0 <= args.dropout <= 1.0:
+        raise UsageError(f"--dropout: must be a probability in [0, 1], got {args.dropout}")
+    base, policies = _policies(args)
+
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from sagmcs.compare import COMPARE_METRICS, compare
     from sagmcs.deploy.onnx_policy import evaluate_loaded
     from sagmcs.policies import make_policy
     from sagmcs.rollout import evaluate_policy
-    from sagmcs.seeds import check_eval_seed
-
-    check_eval_seed(args.seed, -(-args.episodes // 64))
-    if args.dropout is not None and not 0.0 <= args.dropout <= 1.0:
-        raise UsageError(f"--dropout: must be a probability in [0, 1], got {args.dropout}")
-    base, policies = _policies(args)
     steps = len(policies) * args.episodes * base.env.episode_length
     columns = (TextColumn("[bold]compare[/] {task.fields[policy]}"), BarColumn(),
                MofNCompleteColumn(), TextColumn("env steps"), TimeElapsedColumn())

@@ -22,17 +22,18 @@ def _reference_rows(cfg: Config, episodes: int, seed: int, dropout=None):
 
 
 def cmd_train(args) -> int:
-    import torch
-
-    from sagmcs.learning.learner import check_precision
     from sagmcs.config import with_episodes
-    from sagmcs.train.serial import train_serial
-    from sagmcs.train.threads import training_threads
     if not args.serial:
         raise UsageError("train: the distributed Ray trainer lives in the service layer; run the "
                          "installed `sagmcs` console script (or `python -m sagmcs`), or pass "
                          "--serial")
-    cfg = with_episodes(config_from_args(args), args.episodes)
+    cfg = with_episodes(config_from_args(args), args.episodes)     # bad input before torch
+
+    import torch
+
+    from sagmcs.learning.learner import check_precision
+    from sagmcs.train.serial import train_serial
+    from sagmcs.train.threads import training_threads
     check_precision(cfg)
     torch.set_num_threads(training_threads(args.threads))
     run_dir = Path(args.run_dir or f"runs/{cfg.preset}-{time.strftime('%Y%m%d-%H%M%S')}")
@@ -67,13 +68,13 @@ def report_training(cfg: Config, result, run_dir: Path, as_json: bool, extra: di
 
 def _checkpoint_config(args) -> tuple[Config, dict | None]:
     """The config to evaluate with and the checkpoint payload (None for reference policies)."""
-    from sagmcs.deploy.onnx_policy import load_policy   # a .pt or .onnx file
     if args.checkpoint is None:
         if args.policy is None:
             raise UsageError("evaluate: give --checkpoint PATH or --policy random|greedy")
         if args.shield:
             raise UsageError("--shield: the action shield is a checkpoint's; give --checkpoint")
         return load_config(args.preset or "paper", args.set or []), None
+    from sagmcs.deploy.onnx_policy import load_policy   # a .pt or .onnx file (torch)
     stored, _ = load_policy(args.checkpoint)
     cfg = stored if args.preset is None and not args.set else replace(
         load_config(args.preset or stored, args.set or []), model=stored.model)
@@ -97,14 +98,15 @@ def _dropouts(text: str | None) -> list[float | None]:
 
 
 def cmd_evaluate(args) -> int:
+    dropouts = _dropouts(args.dropout)            # bad input first, before torch
+    cfg, payload = _checkpoint_config(args)
+
     from sagmcs.deploy.onnx_policy import evaluate_loaded
     from sagmcs.env.metrics import summarize
     from sagmcs.policies import make_policy
     from sagmcs.rollout import evaluate_policy
-
-    cfg, payload = _checkpoint_config(args)
     rows = []
-    for p in _dropouts(args.dropout):
+    for p in dropouts:
         if payload is None:
             results = evaluate_policy(cfg, lambda env: make_policy(args.policy, env, seed=args.seed),
                                       args.episodes, seed=args.seed, dropout=p)

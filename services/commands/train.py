@@ -9,7 +9,6 @@ import sys
 import time
 from pathlib import Path
 
-from services.run.launch import Endpoints, train_distributed
 from services.run.supervision import TrainingFailed
 
 
@@ -29,11 +28,11 @@ def few_cores_note(address: str | None, cpus: int | None) -> str | None:
 
 def run_from_args(args) -> int:
     """``sagmcs train`` (without --serial) with parsed arguments: the progress bar, the run and
-    the final table; bad input is one line and exit 2."""
+    the final table; bad input is one line and exit 2, found before torch is imported where it
+    can be (two of a bad command's three seconds)."""
     from sagmcs.cli.common import UsageError, config_from_args, stop_on_signals, training_bar
     from sagmcs.cli.train_commands import report_training
     from sagmcs.config import ConfigError, with_episodes
-    from sagmcs.learning.learner import check_precision
     from services.commands.flags import CONFIG_PORT, security_from_args
 
     run_dir = None
@@ -44,12 +43,14 @@ def run_from_args(args) -> int:
         if getattr(args, "threads", None):
             args.set = (args.set or []) + [f"services.learner_threads={args.threads}"]
         cfg = with_episodes(config_from_args(args), args.episodes)
-        check_precision(cfg)
         host = args.host or cfg.services.bind_host
         metrics_port = cfg.services.metrics_port if args.metrics_port == CONFIG_PORT else args.metrics_port
         grpc_port = cfg.services.grpc_port if args.grpc_port == CONFIG_PORT else args.grpc_port
         token, tls = security_from_args(args, host if grpc_port is not None
                                         else "127.0.0.1")     # no API served: nothing to guard
+        from sagmcs.learning.learner import check_precision
+        from services.run.launch import Endpoints, train_distributed
+        check_precision(cfg)
         run_dir = Path(args.run_dir or f"runs/{cfg.preset}-{time.strftime('%Y%m%d-%H%M%S')}")
         total = None if args.duration is not None else cfg.learning.episodes
         note = few_cores_note(args.address, os.cpu_count())

@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import socket
 import sys
 import threading
 from dataclasses import dataclass
@@ -111,6 +112,7 @@ def train_distributed(cfg: Config, run_dir: str | Path, *, resume: bool = False,
     the bound ``metrics_port`` and ``grpc_port``, and the gRPC status every component's state, pid
     and restarts. ``tensorboard`` also writes the curves to ``run_dir/tensorboard``."""
     _check_arguments(cfg, duration, endpoints)
+    check_ports_free(endpoints, cfg.services.bind_host)
     run = RunDir(run_dir)
     run.prepare(cfg, resume=resume, by_episodes=duration is None)
     started_ray = driving = False
@@ -166,6 +168,21 @@ def _check_arguments(cfg: Config, duration: float | None, endpoints: Endpoints) 
         value = getattr(endpoints, name)
         if value is not None and not 0 <= value <= 65535:
             raise ValueError(f"{name}: expected a port in [0, 65535], got {value}")
+
+
+def check_ports_free(endpoints: Endpoints, default_host: str) -> None:
+    """Fails at once, with the error the servers would give, when a fixed port of ``endpoints``
+    is taken: before Ray and the actors start (~20 s on 2 cores), not after. The servers bind
+    again later; a port taken in between fails there, with the same message."""
+    host = endpoints.host or default_host
+    for what, port in (("metrics", endpoints.metrics_port), ("gRPC", endpoints.grpc_port)):
+        if not port:                                   # None: not served; 0: any free port
+            continue
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        try:
+            socket.create_server((host, port), family=family).close()   # SO_REUSEADDR, as both
+        except OSError as exc:
+            raise OSError(f"{what}: cannot bind {host}:{port} ({exc.strerror or exc})") from None
 
 
 def updates_per_call(cfg: Config) -> int:

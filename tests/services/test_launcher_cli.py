@@ -92,29 +92,38 @@ def _stop_head(head: subprocess.Popen) -> None:
         head.wait(timeout=10)
 
 
-def test_joins_a_cluster_started_by_ray_start(tmp_path):
+@pytest.fixture(scope="module")
+def joined_run(tmp_path_factory):
+    """An 8-episode run trained by `sagmcs train --address auto` on a cluster that `ray start
+    --head` started (then stopped): (run directory, the process, the head's port). Read-only: a
+    test that changes the run copies it."""
     # its own (short: socket paths) temp dir, so that the head's address file does not make
     # later ray.init() calls on this machine try to join it
     temp_dir = tempfile.mkdtemp(prefix="ray", dir="/tmp")
     head, token = None, secrets.token_hex(32)
     try:
         head, port = _start_head(temp_dir, token)
-        run = tmp_path / "run"
+        run = tmp_path_factory.mktemp("joined") / "run"
         proc = _train(run, "--address", "auto", "--episodes", "8",
                       env={"RAY_ADDRESS": f"127.0.0.1:{port}", "RAY_AUTH_TOKEN": token})
-        assert proc.returncode == 0, proc.stderr[-2000:]
-        assert f"127.0.0.1:{port}" in proc.stderr          # it joined that cluster
-        assert "Started a local Ray instance" not in proc.stderr
-        # no actor handles among restartable actors' constructor arguments: Ray warns of them
-        # (ray-project/ray#53727) because such an actor cannot be restarted once they are gone
-        assert RESTART_ARGS_WARNING not in proc.stderr, proc.stderr[-2000:]
-        out = json.loads(proc.stdout)
-        assert out["counters"]["episodes"] >= 8 and out["counters"]["updates"] > 0
-        assert (run / "checkpoints" / "latest.pt").is_file()
     finally:
         if head is not None:
             _stop_head(head)
         shutil.rmtree(temp_dir, ignore_errors=True)
+    return run, proc, port
+
+
+def test_joins_a_cluster_started_by_ray_start(joined_run):
+    run, proc, port = joined_run
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert f"127.0.0.1:{port}" in proc.stderr          # it joined that cluster
+    assert "Started a local Ray instance" not in proc.stderr
+    # no actor handles among restartable actors' constructor arguments: Ray warns of them
+    # (ray-project/ray#53727) because such an actor cannot be restarted once they are gone
+    assert RESTART_ARGS_WARNING not in proc.stderr, proc.stderr[-2000:]
+    out = json.loads(proc.stdout)
+    assert out["counters"]["episodes"] >= 8 and out["counters"]["updates"] > 0
+    assert (run / "checkpoints" / "latest.pt").is_file()
 
 
 @pytest.mark.parametrize("fault, component, kept", [
@@ -123,19 +132,22 @@ def test_joins_a_cluster_started_by_ray_start(tmp_path):
     ("shard:5", "shard-", "final checkpoint written"),   # its 5th stats poll, ~5 s in
     ("evaluator:1", "evaluator", "final checkpoint written"),
 ])
-def test_a_bug_in_an_actor_task_stops_training_cleanly(tmp_path, fault, component, kept):
+def test_a_bug_in_an_actor_task_stops_training_cleanly(tmp_path, fault, component, kept,
+                                                      request):
     run = tmp_path / "run"
     flags = ["--episodes", "100000"]
     if fault.startswith("learner"):
         # a resumable run: the learner's periodic checkpoint exists before the fault
-        first = _train(run, "--episodes", "8")
-        assert first.returncode == 0, first.stderr[-2000:]
-        note = few_cores_note(None, os.cpu_count())       # on 1 core: once, when it trains
-        assert note is None or first.stderr.count(note) == 1, first.stderr[-2000:]
+        first, first_proc, _ = request.getfixturevalue("joined_run")
+        assert first_proc.returncode == 0, first_proc.stderr[-2000:]
+        shutil.copytree(first, run)
         flags.append("--resume")
     before = len((run / "training.jsonl").read_text().splitlines()) if run.exists() else 0
     proc = _train(run, *flags, env={"SAGMCS_FAULT": fault})
     assert proc.returncode == 1, proc.stderr[-2000:]
+    if fault.startswith("learner"):                  # a local cluster that trained a while
+        note = few_cores_note(None, os.cpu_count())  # on 1 core: once
+        assert note is None or proc.stderr.count(note) == 1, proc.stderr[-2000:]
     error = [line for line in proc.stderr.splitlines() if line.startswith("sagmcs train: error:")]
     assert len(error) == 1, proc.stderr[-2000:]
     assert component in error[0] and "InjectedFault" in error[0] and kept in error[0]

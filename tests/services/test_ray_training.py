@@ -53,14 +53,13 @@ def test_cli_routes_train_to_the_launcher():
         assert flag in proc.stdout
 
 
-@pytest.mark.parametrize("signum, group", [(signal.SIGINT, True), (signal.SIGTERM, False)],
-                         ids=["ctrl-c", "sigterm"])
-def test_stop_signals_write_a_final_checkpoint(tmp_path, signum, group):
+def test_ctrl_c_writes_a_final_checkpoint(tmp_path):
     """SIGINT to the whole process group, as a terminal's Ctrl-C (the driver alone handles it: the
-    local cluster's daemons ignore it), or SIGTERM to the driver, as Kubernetes, ``ray job stop``
-    and systemd send: either way the driver writes the final checkpoint, shuts Ray down and exits
-    with 128 + the signal. Runs before the module's cluster starts, so this process starts its
-    own."""
+    local cluster's daemons ignore it): the driver writes the final checkpoint, shuts Ray down
+    and exits with 128 + the signal. SIGTERM to the driver alone, as Kubernetes, ``ray job stop``
+    and systemd send, ends the chaos test (test_chaos.py) with the same checks. The run is a
+    process of its own, with its own local cluster."""
+    signum = signal.SIGINT
     run = tmp_path / "run"
     args = [a for kv in QUICK for a in ("--set", kv)]
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
@@ -81,10 +80,7 @@ def test_stop_signals_write_a_final_checkpoint(tmp_path, signum, group):
             time.sleep(0.5)
         assert proc.poll() is None, proc.communicate()[1][-2000:]
         assert training.is_file() and training.read_text().count("\n") >= 4, "no training rows"
-        if group:
-            os.killpg(proc.pid, signum)
-        else:
-            os.kill(proc.pid, signum)
+        os.killpg(proc.pid, signum)
         out, err = proc.communicate(timeout=180)
     finally:
         if proc.poll() is None:
