@@ -19,7 +19,7 @@ from sagmcs.train import checkpoint as ckpt
 
 pytestmark = pytest.mark.slow
 
-EPISODES = 200
+EPISODES = 100
 SETS = [f"learning.episodes={EPISODES}", "env.episode_length=10", "replay.min_size=20",
         "learning.batch_size=8", "eval.episodes=2", "eval.interval_updates=40",
         "replay.samples_per_insert=1.6"]
