@@ -194,8 +194,7 @@ RAY_CLUSTER_FILES = frozenset({
     "test_launcher_cli.py", "test_learner_group.py", "test_listening_sockets.py",
     "test_ray_training.py"})
 #: Those of :data:`RAY_CLUSTER_FILES` that run last, on the worker that has run the rest.
-RAY_CLUSTER_LAST_FILES = frozenset({"test_bench_soak.py", "test_bench_system.py",
-                                    "test_experiment.py", "test_listening_sockets.py"})
+RAY_CLUSTER_LAST_FILES = frozenset({"test_bench_system.py", "test_experiment.py"})
 
 
 def _place(item) -> tuple[str, int]:
@@ -215,9 +214,12 @@ def pytest_collection_modifyitems(config, items):
     group (its module fixtures are built once); the files of :data:`RAY_CLUSTER_FILES` are two
     groups. The first is put first (after pytest-randomly's shuffle), so that one worker runs
     its Ray clusters one after another from the start while the other runs the modules without
-    Ray; the second (:data:`RAY_CLUSTER_LAST_FILES`, about 3 minutes) is put last, so that the
+    Ray; the second (:data:`RAY_CLUSTER_LAST_FILES`, about 1.5 minutes) is put last, so that the
     worker done with those modules takes it while the first group ends: two clusters at once
-    only then. (One Ray group kept one worker busy 16 minutes of a 16-minute suite while the
+    only then. The split keeps the two workers' shares level: on the AVX2 EPYC, 2026-12-24, the
+    first group's tests took 576 s, the modules without Ray 566 s and the second group 160 s
+    while it held the soak and socket files too (738 s in all); moved to the first group, about
+    650 s a worker. (One Ray group kept one worker busy 16 minutes of a 16-minute suite while the
     other was done with the rest after about 10, AVX512-BF16 EPYC, 2026-12-24; two Ray groups
     side by side from the start were measured too: 800 s against 885 s, with the chaos test 156 s
     instead of 118.)"""
