@@ -175,14 +175,15 @@ def check_ports_free(endpoints: Endpoints, default_host: str) -> None:
     is taken: before Ray and the actors start (~20 s on 2 cores), not after. The servers bind
     again later; a port taken in between fails there, with the same message."""
     host = endpoints.host or default_host
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
     for what, port in (("metrics", endpoints.metrics_port), ("gRPC", endpoints.grpc_port)):
         if not port:                                   # None: not served; 0: any free port
             continue
-        family = socket.AF_INET6 if ":" in host else socket.AF_INET
-        try:
-            socket.create_server((host, port), family=family).close()   # SO_REUSEADDR, as both
+        try:                                           # SO_REUSEADDR, as both servers bind
+            socket.create_server((host.strip("[]"), port), family=family).close()
         except OSError as exc:
-            raise OSError(f"{what}: cannot bind {host}:{port} ({exc.strerror or exc})") from None
+            why = os.strerror(exc.errno) if exc.errno else str(exc)
+            raise OSError(f"{what}: cannot bind {host}:{port} ({why})") from None
 
 
 def updates_per_call(cfg: Config) -> int:

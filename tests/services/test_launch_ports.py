@@ -12,7 +12,8 @@ from services.run.launch import Endpoints, check_ports_free
 def test_a_taken_port_is_refused_with_the_servers_message(field, what):
     with socket.create_server(("127.0.0.1", 0)) as taken:
         port = taken.getsockname()[1]
-        with pytest.raises(OSError, match=rf"^{what}: cannot bind 127\.0\.0\.1:{port} \(.+\)$"):
+        with pytest.raises(OSError, match=rf"^{what}: cannot bind 127\.0\.0\.1:{port} "
+                                          r"\(Address already in use\)$"):
             check_ports_free(Endpoints(**{field: port}), "127.0.0.1")
         # the host of the endpoints wins over the config's default
         with pytest.raises(OSError, match=f"cannot bind 127.0.0.1:{port}"):
