@@ -8,6 +8,11 @@ from pathlib import Path
 from typing import BinaryIO, Callable
 
 
+class CheckpointError(ValueError):
+    """A checkpoint is missing, truncated, corrupt or made for another model (here, not in
+    :mod:`sagmcs.train.checkpoint`, so that argument checks can raise it before torch loads)."""
+
+
 def atomic_write(path: str | Path, write: Callable[[BinaryIO], None]) -> Path:
     """Run ``write(file)`` on a temp file next to ``path`` and rename it into place, so readers
     never see a half-written file; the temp file is removed if anything fails."""

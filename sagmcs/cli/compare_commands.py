@@ -145,11 +145,18 @@ def _table(title: str, rows, metrics):
 
 
 def cmd_export(args) -> int:
+    from pathlib import Path
+
     from sagmcs.deploy import is_onnx
-    from sagmcs.train.checkpoint import export_policy
     if is_onnx(args.checkpoint):
         raise UsageError(f"--checkpoint: {args.checkpoint} is an ONNX file; export reads a "
                          "checkpoint, run directory or policy .pt file")
+    if not Path(args.checkpoint).exists():
+        raise UsageError(f"--checkpoint: no such file or run directory {args.checkpoint}")
+    if (args.format == "onnx") != is_onnx(args.out):   # files are told apart by their suffix
+        raise UsageError(f"--out: {args.out} must end in .onnx for --format onnx" if args.format
+                         == "onnx" else f"--out: {args.out} ends in .onnx; pass --format onnx "
+                         "for an ONNX file, or name the policy file .pt")
     card = {}
     if args.card:
         try:
@@ -159,10 +166,11 @@ def cmd_export(args) -> int:
         if not isinstance(card, dict):
             raise UsageError(f"--card: {args.card} must hold a JSON object")
     shield = None if args.shield is None else args.shield == "on"
-    if args.format == "onnx":
+    if args.format == "onnx":                               # bad input above, before torch
         from sagmcs.deploy.onnx_export import export_onnx
         path = export_onnx(args.checkpoint, args.out, card, shield)
     else:
+        from sagmcs.train.checkpoint import export_policy
         path = export_policy(args.checkpoint, args.out, card, shield)
     console().print(f"policy written to {path} ({path.stat().st_size / 1e6:.2f} MB)")
     return 0

@@ -6,7 +6,7 @@ code uses (:mod:`sagmcs.deploy.onnx_policy`), and its on-board latency (:mod:`sa
 functions that need them, so the rest of sagmcs works without them.
 """
 
-from sagmcs.train.checkpoint import CheckpointError
+from sagmcs.files import CheckpointError
 
 #: ``format`` of the model card in an exported file's ONNX ``metadata_props``.
 ONNX_FORMAT = "sagmcs-onnx-policy-v1"

@@ -11,15 +11,11 @@ import numpy as np
 import torch
 
 from sagmcs.config import Config, ConfigError, config_from_dict, load_config
-from sagmcs.files import atomic_write
+from sagmcs.files import CheckpointError, atomic_write
 
 FORMAT = "sagmcs-checkpoint-v1"
 #: A weights-only policy file (``sagmcs export``): config, online network, α and a model card.
 POLICY_FORMAT = "sagmcs-policy-v1"
-
-
-class CheckpointError(ValueError):
-    """A checkpoint is missing, truncated, corrupt or made for another model."""
 
 
 def save_checkpoint(path: str | Path, cfg: Config, learner_state: dict[str, Any],

@@ -102,6 +102,23 @@ def test_export_refuses_a_bad_card(run_dir, tmp_path):
     assert "JSON object" in proc.stderr and not (tmp_path / "p.pt").exists()
 
 
+@pytest.mark.parametrize("flags, message", [
+    (["--format", "onnx", "--out", "p.pt"], "must end in .onnx for --format onnx"),
+    (["--out", "p.onnx"], "ends in .onnx; pass --format onnx"),
+    (["--checkpoint", "missing", "--out", "p.pt"], "no such file or run directory"),
+])
+def test_export_refuses_an_output_its_suffix_would_misname(run_dir, tmp_path, flags, message):
+    """Policy files are told apart by their suffix (.onnx is read by onnxruntime), so an export
+    whose --out names the other kind is refused before anything is written."""
+    argv = [str(tmp_path / a) if a in ("p.pt", "p.onnx", "missing") else a for a in flags]
+    if "--checkpoint" not in argv:
+        argv = ["--checkpoint", str(run_dir), *argv]
+    proc = run("export", *argv, rc=2)
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], proc.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
 #: Each shipped policy and what its card claims over greedy, checked on 8 other held-out worlds
 #: (small: more CFE and reward, fewer collisions; paper-cpu: more CFE and more reward, and with
 #: its action shield fewer collisions).
