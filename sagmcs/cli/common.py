@@ -70,6 +70,15 @@ def port(text: str) -> int:
     return _integer(text, "a port number", lambda v: 0 <= v <= 65535, "a port in [0, 65535]")
 
 
+def output_file(text: str) -> str:
+    """A path to write a file to: refused at once when it names a directory, so that a long
+    command does not fail after its work (missing parent directories are created on write)."""
+    import os
+    if os.path.isdir(text):
+        raise argparse.ArgumentTypeError(f"{text} is a directory; expected a file path")
+    return text
+
+
 def int_list(text: str) -> list[int]:
     return [positive_int(part) for part in text.split(",") if part.strip()]
 

@@ -177,7 +177,7 @@ def cmd_export(args) -> int:
 
 
 def add_parsers(sub) -> None:
-    from sagmcs.cli.common import positive_int
+    from sagmcs.cli.common import output_file, positive_int
 
     p = sub.add_parser("compare", help="compare checkpoints and reference policies on the same "
                                        "held-out worlds, with confidence intervals and p-values")
@@ -201,7 +201,8 @@ def add_parsers(sub) -> None:
 
     p = sub.add_parser("export", help="write a checkpoint's policy as a weights-only file")
     p.add_argument("--checkpoint", required=True, help="checkpoint file or run directory")
-    p.add_argument("--out", required=True, help="output path (.pt, or .onnx for --format onnx)")
+    p.add_argument("--out", required=True, type=output_file,
+                   help="output path (.pt, or .onnx for --format onnx)")
     p.add_argument("--card", help="JSON file with the model card to embed")
     p.add_argument("--shield", choices=["on", "off"],
                    help="record the action shield on or off in the exported config (default: "

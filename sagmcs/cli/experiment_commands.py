@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from sagmcs.cli.common import UsageError, console, positive_int
+from sagmcs.cli.common import UsageError, console, output_file, positive_int
 
 
 def _status_table(grid, rows):
@@ -113,7 +113,7 @@ def add_parsers(sub) -> dict:
     p.add_argument("--seed", type=int, default=2026, help="held-out seed (not the eval seed)")
     p.add_argument("--checkpoint", choices=["best", "latest"], default="best",
                    help="best.pt (picked by validation CFE) or latest.pt of each trial")
-    p.add_argument("--marl-eval", metavar="FILE",
+    p.add_argument("--marl-eval", metavar="FILE", type=output_file,
                    help="also write the per-episode results in marl-eval's JSON layout")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_experiment_report)

@@ -8,7 +8,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from sagmcs.cli.common import (UsageError, config_from_args, console, metrics_table,
-                               stop_on_signals, training_bar)
+                               output_file, stop_on_signals, training_bar)
 from sagmcs.config import Config, load_config
 
 
@@ -186,7 +186,7 @@ def add_parsers(sub) -> dict:
     p = sub.add_parser("plot", help="learning curves of a run directory as PNG")
     p.add_argument("--run-dir", required=True, action="append",
                    help="run directory (repeatable: one curve per run)")
-    p.add_argument("--out", required=True, help="PNG path")
+    p.add_argument("--out", required=True, type=output_file, help="PNG path")
     p.add_argument("--references", action="store_true",
                    help="draw random and greedy on the run's evaluation seeds")
     p.set_defaults(func=cmd_plot)
@@ -209,6 +209,6 @@ def add_parsers(sub) -> dict:
             p.add_argument("--json", action="store_true")
             p.set_defaults(func=cmd_evaluate)
         else:
-            p.add_argument("--out", required=True, help="GIF path")
+            p.add_argument("--out", required=True, type=output_file, help="GIF path")
             p.set_defaults(func=cmd_render)
     return {"train": train}

@@ -54,3 +54,23 @@ def test_the_metrics_table_fits_eight_columns_in_120_characters():
     out.print(metrics_table("a title", [("ms-SDRGN", stats), ("greedy", stats)]))
     rows = [line for line in out.export_text().splitlines() if line.startswith("│")]
     assert len(rows) == 2 and "-3253.9±1627.0" in rows[0] and "0.376±0.188" in rows[0], rows
+
+
+def test_an_output_file_that_is_a_directory_is_refused_before_any_work(capsys, tmp_path):
+    """Every flag that names a file to write: refused while parsing, not after the command's work
+    (a soak of hours, a rollout, an export)."""
+    import pytest
+    from services.cli import build_parser
+    folder = str(tmp_path)
+    for argv, flag in ((["render", "--policy", "greedy", "--out", folder], "--out"),
+                       (["export", "--checkpoint", "x.pt", "--out", folder], "--out"),
+                       (["plot", "--run-dir", folder, "--out", folder], "--out"),
+                       (["env", "rollout", "--render", folder], "--render"),
+                       (["bench", "soak", "--plot", folder], "--plot"),
+                       (["experiment", "report", folder, "--marl-eval", folder], "--marl-eval")):
+        with pytest.raises(SystemExit) as stop:
+            build_parser().parse_args(argv)
+        err = capsys.readouterr().err
+        assert stop.value.code == 2 and err.count("\n") == 1, err
+        assert f"argument {flag}: {folder} is a directory; expected a file path" in err, err
+    assert list(tmp_path.iterdir()) == []
