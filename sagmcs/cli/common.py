@@ -65,6 +65,17 @@ def positive_float(text: str) -> float:
     return value
 
 
+def nonnegative_float(text: str) -> float:
+    """A finite number >= 0 (a GPU share)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text}")
+    return value
+
+
 def port(text: str) -> int:
     """A TCP port in [0, 65535] (0: a free one)."""
     return _integer(text, "a port number", lambda v: 0 <= v <= 65535, "a port in [0, 65535]")

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from sagmcs.cli.common import UsageError, console, output_file, positive_int
+from sagmcs.cli.common import UsageError, console, nonnegative_float, output_file, positive_int
 
 
 def _status_table(grid, rows):
@@ -96,7 +96,7 @@ def add_parsers(sub) -> dict:
                    "starting one")
     p.add_argument("--cpus-per-trial", type=positive_int, default=1,
                    help="CPU cores (and torch threads) per trial")
-    p.add_argument("--gpus-per-trial", type=float, default=0.0, help="GPU share per trial")
+    p.add_argument("--gpus-per-trial", type=nonnegative_float, default=0.0, help="GPU share per trial")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_needs_services)
     run = p

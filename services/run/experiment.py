@@ -70,8 +70,10 @@ def run_experiment(grid: Grid, address: str | None = None, cpus_per_trial: float
     """Runs every trial that is not done; returns {trial name: done | interrupted | failed: …}.
     ``on_update(trials, states)`` is called every ``poll_s`` while trials run."""
     from services.run.launch import start_ray
-    if not cpus_per_trial > 0 or gpus_per_trial < 0:
+    if not cpus_per_trial > 0:
         raise ConfigError(f"--cpus-per-trial: expected > 0, got {cpus_per_trial}")
+    if not gpus_per_trial >= 0:
+        raise ConfigError(f"--gpus-per-trial: expected >= 0, got {gpus_per_trial}")
     todo = pending_trials(grid)
     states = {t.name: "done" for t in grid.trials()}
     if not todo:

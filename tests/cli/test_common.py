@@ -74,3 +74,15 @@ def test_an_output_file_that_is_a_directory_is_refused_before_any_work(capsys, t
         assert stop.value.code == 2 and err.count("\n") == 1, err
         assert f"argument {flag}: {folder} is a directory; expected a file path" in err, err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_negative_gpu_share_is_refused_while_parsing(capsys, tmp_path):
+    import pytest
+    from services.cli import build_parser
+    for value in ("-1", "nan", "x"):
+        with pytest.raises(SystemExit) as stop:
+            build_parser().parse_args(["experiment", "run", "table1", "--preset", "tiny",
+                                       "--gpus-per-trial", value, "--out", str(tmp_path / "e")])
+        err = capsys.readouterr().err
+        assert stop.value.code == 2 and err.count("\n") == 1 and "--gpus-per-trial" in err, err
+    assert list(tmp_path.iterdir()) == []
