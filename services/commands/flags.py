@@ -90,8 +90,36 @@ def security_from_args(args, host: str) -> tuple[str | None, TlsConfig | None]:
             Path(path).read_bytes()
         except OSError as exc:
             raise ValueError(f"{flag}: cannot read {path} ({exc.strerror or exc})") from None
+    check_tls_pair(args.tls_cert, args.tls_key)
     return args.token, TlsConfig(args.tls_cert, args.tls_key)
 
 
+def _ssl_reason(exc: Exception) -> str:
+    return getattr(exc, "reason", None) or str(exc).splitlines()[0] or type(exc).__name__
+
+
+def check_tls_pair(cert: str, key: str) -> None:
+    """ValueError with one line unless ``cert`` is a PEM certificate chain and ``key`` its
+    unencrypted PEM private key, checked with Python's ssl module before any server starts (gRPC
+    would only find out at bind time, after Ray started, and say "cannot bind")."""
+    import ssl
+    context = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+    try:                                       # a key that needs a password: refused, no prompt
+        context.load_cert_chain(cert, key, password=lambda: b"")
+    except (ssl.SSLError, ValueError) as exc:
+        raise ValueError(f"--tls-cert/--tls-key: {cert} and {key} are not a PEM certificate "
+                         f"chain and its unencrypted private key ({_ssl_reason(exc)})") from None
+
+
+def check_tls_ca(path: str) -> None:
+    """ValueError with one line unless ``path`` holds PEM CA certificates."""
+    import ssl
+    try:
+        ssl.create_default_context(cafile=path)
+    except (ssl.SSLError, ValueError) as exc:
+        raise ValueError(f"--tls-ca: {path} holds no PEM CA certificate "
+                         f"({_ssl_reason(exc)})") from None
+
+
 __all__ = ["CONFIG_PORT", "add_security_args", "add_distributed_train_args", "add_serve_args", "DISTRIBUTED_ONLY",
-           "security_from_args"]
+           "check_tls_ca", "check_tls_pair", "security_from_args"]

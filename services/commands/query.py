@@ -153,10 +153,16 @@ def _print_json(obj: Any) -> None:
 def _channel(args) -> grpc.Channel:
     options = [("grpc.enable_retries", 0)]
     if args.tls or args.tls_ca:
+        from services.commands.flags import check_tls_ca
         try:
             roots = open(args.tls_ca, "rb").read() if args.tls_ca else None
         except OSError as exc:
             raise QueryError(f"--tls-ca: cannot read {args.tls_ca} ({exc.strerror})", status=2)
+        try:
+            if args.tls_ca:
+                check_tls_ca(args.tls_ca)
+        except ValueError as exc:
+            raise QueryError(str(exc), status=2) from None
         return grpc.secure_channel(args.target, grpc.ssl_channel_credentials(roots), options)
     return grpc.insecure_channel(args.target, options)
 
