@@ -146,17 +146,25 @@ def training_bar(total: int | None, disabled: bool, first_status: str = "startin
                  note: str | None = None):
     """The training bar on stderr, for the serial and the distributed ``sagmcs train``: yields
     ``on_progress(row)`` for the trainer's progress rows; ``note`` is printed above it once
-    training has started. A failure before the first episode leaves the error line, no bar."""
+    training has started. A failure before the first episode leaves the error line, no bar.
+    When stderr is not a terminal (a log file, CI) the bar starts with the first row: rich
+    prints a blank line for a bar that never showed anything there, which would come before a
+    bad command's one-line error."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
     status = TrainingStatus()
     columns = (TextColumn("[bold]train[/]"), BarColumn(),
                TextColumn("{task.completed}/{task.total} ep" if total else "{task.completed} ep"),
                TextColumn("{task.fields[status]}"), TimeElapsedColumn())
-    with Progress(*columns, console=console(stderr=True), disable=disabled) as progress:
-        task = progress.add_task("train", total=total, status=first_status)
+    progress = Progress(*columns, console=console(stderr=True), disable=disabled)
+    task = progress.add_task("train", total=total, status=first_status)
+    with contextlib.ExitStack() as stack:
+        if progress.console.is_terminal:
+            stack.enter_context(progress)
 
         def on_progress(row):
             nonlocal note
+            if not progress.live.is_started:
+                stack.enter_context(progress)
             if note is not None:
                 progress.console.print(note, markup=False, highlight=False, soft_wrap=True)
                 note = None

@@ -43,6 +43,7 @@ class RunDir:
         self.config_file = self.path / "config.json"
         self.evaluations_file = self.path / "evaluations.jsonl"
         self.training_file = self.path / "training.jsonl"
+        self._created: list[Path] = []      # directories the last prepare() made, deepest first
 
     def prepare(self, cfg: Config, resume: bool, by_episodes: bool = True) -> None:
         """Check that the directory can hold (or continue) this run and write ``config.json``.
@@ -71,6 +72,7 @@ class RunDir:
             self.checkpoints.mkdir(parents=True, exist_ok=True)
             text = json.dumps({"config_hash": config_hash(cfg), **cfg.to_dict()}, indent=2) + "\n"
             atomic_write(self.config_file, lambda f: f.write(text.encode()))
+            self._created = created
         except OSError as exc:
             for directory in created:           # deepest first; only if still empty
                 try:
@@ -83,12 +85,14 @@ class RunDir:
 
     def discard(self) -> None:
         """Undo ``prepare`` of a new run that failed to start (no checkpoint, no records yet):
-        remove ``config.json`` (and ``checkpoints/`` if empty), so that the same command can run
-        again. A run that wrote anything is left as it is."""
+        remove ``config.json``, ``checkpoints/`` and the directories ``prepare`` made, each only
+        if empty, so that the same command can run again and leaves no trace. A run that wrote
+        anything is left as it is."""
         if self.latest_checkpoint() is not None or self.evaluations_file.exists() \
                 or self.training_file.exists():
             return
-        for path, remove in ((self.config_file, Path.unlink), (self.checkpoints, Path.rmdir)):
+        made = [(d, Path.rmdir) for d in self._created if d != self.checkpoints]
+        for path, remove in ((self.config_file, Path.unlink), (self.checkpoints, Path.rmdir), *made):
             try:
                 remove(path)
             except OSError:

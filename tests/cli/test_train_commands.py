@@ -130,9 +130,12 @@ def test_truncated_checkpoint_and_other_model_refused(trained, tmp_path):
 def test_existing_run_dir_is_not_clobbered(trained):
     run_dir, _ = trained
     before = (run_dir / "config.json").read_text()
-    proc = run("train", "--serial", "--preset", "tiny", "--run-dir", str(run_dir), *QUICK, rc=2)
-    assert "already holds a run" in proc.stderr
-    assert (run_dir / "config.json").read_text() == before
+    for serial in (["--serial"], []):         # the distributed one refuses it before Ray starts
+        proc = run("train", *serial, "--preset", "tiny", "--run-dir", str(run_dir), *QUICK, rc=2)
+        assert "already holds a run" in proc.stderr
+        # exactly one line: no blank line of a progress bar that never showed before it
+        assert proc.stderr.count("\n") == 1 and proc.stderr.endswith("\n"), repr(proc.stderr)
+        assert (run_dir / "config.json").read_text() == before
 
 
 def one_line(proc) -> str:

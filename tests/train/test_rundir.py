@@ -105,6 +105,11 @@ def test_a_read_only_run_dir_is_one_line(tmp_path):
 
 
 def test_discard_undoes_only_a_run_that_wrote_nothing(tmp_path):
+    run = RunDir(tmp_path / "new" / "run")
+    run.prepare(quick_cfg(), resume=False)
+    run.discard()
+    assert os.listdir(tmp_path) == []                # the directories it made went too
+    (tmp_path / "run").mkdir()                       # one that was there stays
     run = RunDir(tmp_path / "run")
     run.prepare(quick_cfg(), resume=False)
     run.discard()
