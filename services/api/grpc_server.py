@@ -181,6 +181,12 @@ class EvaluatorServicer(pb_grpc.EvaluatorServicer):
         seed = request.seed if request.HasField("seed") else None
         if seed is not None and seed < 0:
             context.abort(grpc.StatusCode.INVALID_ARGUMENT, f"seed: must be >= 0, got {seed}")
+        if seed is not None:
+            from sagmcs.seeds import check_eval_seed
+            try:                               # held out: below the training worlds' seeds
+                check_eval_seed(seed, -(-request.episodes // 64))
+            except ValueError as exc:
+                context.abort(grpc.StatusCode.INVALID_ARGUMENT, str(exc))
         dropout = request.comm_dropout if request.HasField("comm_dropout") else None
         if dropout is not None and not (math.isfinite(dropout) and 0.0 <= dropout <= 1.0):
             context.abort(grpc.StatusCode.INVALID_ARGUMENT,

@@ -243,6 +243,7 @@ def test_empty_run_dir_has_no_checkpoint_yet(tmp_path):
 @pytest.mark.parametrize("request_kw, field", [
     (dict(episodes=0), "episodes"), (dict(episodes=65), "episodes"),
     (dict(episodes=-3), "episodes"), (dict(episodes=2, seed=-1), "seed"),
+    (dict(episodes=2, seed=2**32), "seed"),              # a training world's seed: not held out
     (dict(episodes=2, comm_dropout=1.5), "comm_dropout"),
     (dict(episodes=2, comm_dropout=-0.1), "comm_dropout"),
     (dict(episodes=2, comm_dropout=float("nan")), "comm_dropout"),
