@@ -41,6 +41,12 @@ def test_overrides_and_nested_fields():
     assert preset("tiny").env.num_uavs != 5  # presets are not mutated
 
 
+def test_the_preset_is_not_a_set_override():
+    """--set preset=tiny would label the paper's values "tiny" (and hash them as such)."""
+    with pytest.raises(ConfigError, match="choose the preset with --preset"):
+        load_config("paper", ["preset=tiny"])
+
+
 def test_yaml_and_json_files(tmp_path):
     y = tmp_path / "c.yaml"
     y.write_text("preset: small\nenv:\n  num_pois: 30\n  comm_dropout: 0.1\n")

@@ -33,6 +33,9 @@ def load_config(source: str | Path | Config | None = "paper",
         if "=" not in item:
             raise ConfigError(f"--set {item!r}: expected key.path=value")
         key, raw = item.split("=", 1)
+        if key.strip() == "preset":            # a label of the values, not one of them
+            raise ConfigError(f"--set {item!r}: choose the preset with --preset (or a config "
+                              "file's preset:), not --set")
         cfg = _set_path(cfg, key.strip(), _parse_scalar(raw.strip()))
     validate(cfg)
     return cfg
