@@ -27,6 +27,8 @@ def cmd_train(args) -> int:
         raise UsageError("train: the distributed Ray trainer lives in the service layer; run the "
                          "installed `sagmcs` console script (or `python -m sagmcs`), or pass "
                          "--serial")
+    if args.resume and not args.run_dir:
+        raise UsageError("--resume: give --run-dir, the run directory to continue")
     cfg = with_episodes(config_from_args(args), args.episodes)     # bad input before torch
 
     import torch
@@ -68,12 +70,20 @@ def report_training(cfg: Config, result, run_dir: Path, as_json: bool, extra: di
 
 def _checkpoint_config(args) -> tuple[Config, dict | None]:
     """The config to evaluate with and the checkpoint payload (None for reference policies)."""
+    command = args.command
     if args.checkpoint is None:
         if args.policy is None:
-            raise UsageError("evaluate: give --checkpoint PATH or --policy random|greedy")
+            raise UsageError(f"{command}: give --checkpoint PATH or --policy random|greedy")
         if args.shield:
             raise UsageError("--shield: the action shield is a checkpoint's; give --checkpoint")
         return load_config(args.preset or "paper", args.set or []), None
+    if args.policy is not None:
+        raise UsageError(f"{command}: give --checkpoint or --policy, not both (compare puts "
+                         "checkpoints and reference policies side by side)")
+    model_sets = [kv for kv in args.set or [] if kv.strip().startswith("model.")]
+    if model_sets:
+        raise UsageError(f"--set {model_sets[0]}: the model is the checkpoint's; --set changes the "
+                         "world (env, reward) it is evaluated in (--shield: its action shield)")
     from sagmcs.deploy.onnx_policy import load_policy   # a .pt or .onnx file (torch)
     stored, _ = load_policy(args.checkpoint)
     cfg = stored if args.preset is None and not args.set else replace(

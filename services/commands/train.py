@@ -37,6 +37,8 @@ def run_from_args(args) -> int:
 
     run_dir = None
     try:
+        if args.resume and not args.run_dir:
+            raise UsageError("--resume: give --run-dir, the run directory to continue")
         for flag in ("envs_per_actor", "num_actors", "num_shards", "num_learners"):
             if getattr(args, flag) is not None:
                 args.set = (args.set or []) + [f"services.{flag}={getattr(args, flag)}"]

@@ -13,6 +13,10 @@ from sagmcs.train.builder import evaluate_network
 
 from cli_helpers import QUICK, run  # tests/cli is on sys.path (pytest rootdir-less import)
 
+from tests.deploy.deploy_helpers import PRETRAINED
+
+SMALL = PRETRAINED / "small-ms-sdrgn.pt"
+
 # end-to-end: every test runs `python -m sagmcs …` as a user would (seconds each)
 pytestmark = pytest.mark.slow
 
@@ -102,6 +106,12 @@ def test_render_checkpoint(trained, tmp_path):
     (("train", "--serial", "--preset", "tiny", "--set", "env.num_uavs=.nan"), "env.num_uavs"),
     (("bench", "learner", "--preset", "tiny", "--seconds", "nan"), "--seconds"),
     (("bench", "learner", "--preset", "tiny", "--seconds", "0"), "--seconds"),
+    (("train", "--serial", "--preset", "tiny", "--resume"), "--resume: give --run-dir"),
+    (("train", "--preset", "tiny", "--resume"), "--resume: give --run-dir"),
+    (("evaluate", "--checkpoint", str(SMALL), "--policy", "greedy"), "not both"),
+    (("evaluate", "--checkpoint", str(SMALL), "--set", "model.hidden=7"),
+     "--set model.hidden=7: the model is the checkpoint's"),
+    (("render", "--preset", "tiny", "--out", "x.gif"), "render: give --checkpoint"),
 ])
 def test_bad_input_exits_2(args, needle):
     proc = run(*args, rc=2)
