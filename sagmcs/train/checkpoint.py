@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import dataclasses
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -66,6 +67,11 @@ def load_checkpoint(path: str | Path, expect: Config | None = None) -> tuple[Con
     path = checkpoint_file(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint: no such file {path}")
+    if path.stat().st_size == 0:
+        raise CheckpointError(f"checkpoint: {path} is empty")
+    if not zipfile.is_zipfile(path):      # torch.save's format; torch's own message is about mmap
+        raise CheckpointError(f"checkpoint: {path} is truncated or corrupt, or not a checkpoint "
+                              "(it is not the zip archive torch.save writes)")
     try:
         # memory-mapped: a checkpoint's replay is read only by a resume, not by evaluate
         payload = torch.load(path, map_location="cpu", weights_only=True, mmap=True)

@@ -175,6 +175,10 @@ def test_checkpoint_refusals(tmp_path):
     truncated.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     with pytest.raises(ckpt.CheckpointError, match="truncated or corrupt"):
         ckpt.load_checkpoint(truncated)
+    empty = tmp_path / "empty.pt"
+    empty.write_bytes(b"")
+    with pytest.raises(ckpt.CheckpointError, match="empty.pt is empty$"):
+        ckpt.load_checkpoint(empty)
     with pytest.raises(ckpt.CheckpointError, match="model.hidden"):
         ckpt.load_checkpoint(path, expect=quick_cfg("model.hidden=64"))
     garbage = tmp_path / "garbage.pt"
