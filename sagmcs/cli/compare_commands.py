@@ -105,7 +105,8 @@ def cmd_compare(args) -> int:
         print(json.dumps({"preset": base.preset, "episodes": args.episodes, "seed": args.seed,
                           "comm_dropout": dropout, "policies": rows}))
         return 0
-    console().print(_table(f"{len(rows)} policies on {base.preset}, {args.episodes} held-out "
+    policies = "1 policy" if len(rows) == 1 else f"{len(rows)} policies"
+    console().print(_table(f"{policies} on {base.preset}, {args.episodes} held-out "
                            f"episodes (seed {args.seed}), comm dropout {dropout:g}",
                            rows, COMPARE_METRICS))
     first = rows[0]["policy"]

@@ -25,6 +25,8 @@ def plot_learning_curves(run_dirs: str | Path | list[str | Path], out: str | Pat
     dirs = [run_dirs] if isinstance(run_dirs, (str, Path)) else list(run_dirs)
     runs = []
     for d in dirs:
+        if not Path(d).is_dir():
+            raise ValueError(f"plot: no such run directory {d}")
         evals = RunDir(d).read_evaluations()
         if not evals:
             raise ValueError(f"plot: {RunDir(d).evaluations_file} holds no evaluations yet")

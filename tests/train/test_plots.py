@@ -53,6 +53,8 @@ def test_empty_run_is_refused(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="no evaluations"):
         plot_learning_curves(tmp_path / "empty", tmp_path / "x.png")
+    with pytest.raises(ValueError, match="no such run directory"):
+        plot_learning_curves(tmp_path / "missing", tmp_path / "x.png")
 
 
 def test_cli_takes_repeated_run_dirs(tmp_path):
