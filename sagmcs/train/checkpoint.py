@@ -168,7 +168,9 @@ def _shape_fields(cfg: Config) -> dict[str, Any]:
     env = cfg.env
     return {**{f"model.{k}": v for k, v in dataclasses.asdict(cfg.model).items()
                if k not in ACTING_ONLY},
-            "env.num_stations": env.num_stations, "env.window": env.window,
+            "env.num_stations": env.num_stations,
+            # a derived property, named by what sets it
+            "local window side [env.observation_radius × env.scale]": env.window,
             "env.satellite_size": env.satellite_size}
 
 

@@ -12,9 +12,8 @@ import signal
 import sys
 import threading
 
-from services.commands.flags import add_serve_args
 from services.api.grpc_server import serve
-from services.commands.flags import security_from_args
+from services.commands.flags import add_serve_args, check_port_free, security_from_args
 from services.api.run_source import RunDirSource
 from services.api.metrics import MetricsExporter
 
@@ -54,10 +53,12 @@ def run(args) -> int:
     source = RunDirSource(args.run_dir)
     exporter = MetricsExporter()
     try:
+        for what, port in (("gRPC", args.grpc_port), ("metrics", args.metrics_port)):
+            check_port_free(what, args.host, port)      # gRPC would log its own lines first
         server, grpc_port = serve(source, host=args.host, port=args.grpc_port, token=token, tls=tls)
         metrics_port = exporter.start_http(host=args.host, port=args.metrics_port)
     except OSError as exc:
-        print(f"sagmcs serve: error: cannot bind: {exc}", file=sys.stderr)
+        print(f"sagmcs serve: error: {exc}", file=sys.stderr)   # "…: cannot bind host:port (…)"
         return 2
     print(f"serving {args.run_dir}: gRPC {args.host}:{grpc_port}, "
           f"metrics http://{args.host}:{metrics_port}/metrics", flush=True)

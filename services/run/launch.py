@@ -15,7 +15,6 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-import socket
 import sys
 import threading
 from dataclasses import dataclass
@@ -174,16 +173,10 @@ def check_ports_free(endpoints: Endpoints, default_host: str) -> None:
     """Fails at once, with the error the servers would give, when a fixed port of ``endpoints``
     is taken: before Ray and the actors start (~20 s on 2 cores), not after. The servers bind
     again later; a port taken in between fails there, with the same message."""
+    from services.commands.flags import check_port_free
     host = endpoints.host or default_host
-    family = socket.AF_INET6 if ":" in host else socket.AF_INET
     for what, port in (("metrics", endpoints.metrics_port), ("gRPC", endpoints.grpc_port)):
-        if not port:                                   # None: not served; 0: any free port
-            continue
-        try:                                           # SO_REUSEADDR, as both servers bind
-            socket.create_server((host.strip("[]"), port), family=family).close()
-        except OSError as exc:
-            why = os.strerror(exc.errno) if exc.errno else str(exc)
-            raise OSError(f"{what}: cannot bind {host}:{port} ({why})") from None
+        check_port_free(what, host, port)
 
 
 def updates_per_call(cfg: Config) -> int:

@@ -1,10 +1,12 @@
-"""The API's TLS files are checked before anything starts (services/commands/flags.py): a text
-file or a key of another certificate is one line and exit status 2, not a gRPC bind failure
-after Ray started."""
+"""The service commands' flags are checked before anything starts (services/commands/flags.py):
+a text file or a key of another certificate as the API's TLS files, and a taken port, are one
+line and exit status 2, not a gRPC bind failure (after Ray started, for train) with C-core
+logs before it."""
 
 from __future__ import annotations
 
 import shutil
+import socket
 import subprocess
 import sys
 
@@ -54,3 +56,14 @@ def test_serve_refuses_text_files_as_tls_files_in_one_line(tmp_path):
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "--tls-cert/--tls-key" in lines[0], proc.stderr
+
+
+def test_serve_refuses_a_taken_port_in_one_line(trained_run):
+    with socket.create_server(("127.0.0.1", 0)) as taken:
+        port = taken.getsockname()[1]
+        proc = subprocess.run([sys.executable, "-m", "services.cli", "serve", "--run-dir",
+                               str(trained_run[0]), "--grpc-port", str(port), "--metrics-port",
+                               "0"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr == (f"sagmcs serve: error: gRPC: cannot bind 127.0.0.1:{port} "
+                           "(Address already in use)\n"), proc.stderr
