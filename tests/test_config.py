@@ -47,6 +47,12 @@ def test_the_preset_is_not_a_set_override():
         load_config("paper", ["preset=tiny"])
 
 
+def test_an_empty_config_file_is_refused(tmp_path):
+    (tmp_path / "empty.yaml").write_text("\n")
+    with pytest.raises(ConfigError, match="empty.yaml is empty"):
+        load_config(str(tmp_path / "empty.yaml"))
+
+
 def test_yaml_and_json_files(tmp_path):
     y = tmp_path / "c.yaml"
     y.write_text("preset: small\nenv:\n  num_pois: 30\n  comm_dropout: 0.1\n")

@@ -8,8 +8,7 @@ import sys
 
 from sagmcs.cli import (bench_commands, compare_commands, env_commands, experiment_commands,
                         train_commands)
-from sagmcs.cli.common import (OneLineParser, UsageError, add_config_args, output_file,
-                               positive_int)
+from sagmcs.cli.common import OneLineParser, UsageError, add_config_args, gif_file, positive_int
 from sagmcs.config import ConfigError
 
 
@@ -31,7 +30,7 @@ def build_parser(extend=None) -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=positive_int, default=8)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--dropout", type=float, help="communication dropout probability in [0, 1]")
-    p.add_argument("--render", metavar="OUT.gif", type=output_file, help="write env 0 of the first batch as a GIF")
+    p.add_argument("--render", metavar="OUT.gif", type=gif_file, help="write env 0 of the first batch as a GIF")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=env_commands.cmd_env_rollout)
 

@@ -90,8 +90,23 @@ def output_file(text: str) -> str:
     return text
 
 
+def _output_of(suffix: str):
+    """:func:`output_file` that must end in ``suffix`` (the format written: a GIF, a PNG)."""
+    def check(text: str) -> str:
+        if not text.lower().endswith(suffix):
+            raise argparse.ArgumentTypeError(f"expected a {suffix} path (the file is written "
+                                             f"as {suffix[1:].upper()}), got {text}")
+        return output_file(text)
+    return check
+
+
+gif_file = _output_of(".gif")
+png_file = _output_of(".png")
+
+
 def int_list(text: str) -> list[int]:
-    return [positive_int(part) for part in text.split(",") if part.strip()]
+    """Comma-separated integers >= 1 ("1,2,4"); an empty item ("4,,8") is refused."""
+    return [positive_int(part) for part in text.split(",")]
 
 
 @contextmanager

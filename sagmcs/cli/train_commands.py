@@ -8,7 +8,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from sagmcs.cli.common import (UsageError, config_from_args, console, metrics_table,
-                               output_file, stop_on_signals, training_bar)
+                               gif_file, png_file, stop_on_signals, training_bar)
 from sagmcs.config import Config, load_config
 
 
@@ -196,7 +196,7 @@ def add_parsers(sub) -> dict:
     p = sub.add_parser("plot", help="learning curves of a run directory as PNG")
     p.add_argument("--run-dir", required=True, action="append",
                    help="run directory (repeatable: one curve per run)")
-    p.add_argument("--out", required=True, type=output_file, help="PNG path")
+    p.add_argument("--out", required=True, type=png_file, help="PNG path")
     p.add_argument("--references", action="store_true",
                    help="draw random and greedy on the run's evaluation seeds")
     p.set_defaults(func=cmd_plot)
@@ -219,6 +219,6 @@ def add_parsers(sub) -> dict:
             p.add_argument("--json", action="store_true")
             p.set_defaults(func=cmd_evaluate)
         else:
-            p.add_argument("--out", required=True, type=output_file, help="GIF path")
+            p.add_argument("--out", required=True, type=gif_file, help="GIF path")
             p.set_defaults(func=cmd_render)
     return {"train": train}

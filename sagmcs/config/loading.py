@@ -48,9 +48,14 @@ def _from_file(path: Path) -> Config:
     try:
         if path.suffix in (".yaml", ".yml"):
             import yaml
-            data = yaml.safe_load(text) or {}
+            data = yaml.safe_load(text)
+            if data is None:                   # an empty file: not silently the paper preset
+                raise ConfigError(f"config: {path} is empty; name a preset: and the fields "
+                                  "to change")
         else:
             data = json.loads(text)
+    except ConfigError:
+        raise
     except Exception as exc:  # parse errors of either format
         raise ConfigError(f"config: cannot parse {path}: {str(exc).splitlines()[0]}") from None
     if not isinstance(data, Mapping):

@@ -176,12 +176,12 @@ def plot(report: dict[str, Any], path: str | Path) -> None:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from sagmcs.cli.common import add_config_args, output_file, positive_float
+    from sagmcs.cli.common import add_config_args, png_file, positive_float
     add_config_args(p)
     p.add_argument("--minutes", type=positive_float, default=30.0, help="length of the run")
     p.add_argument("--interval", type=positive_float, default=60.0,
                    help="seconds between memory samples")
-    p.add_argument("--plot", metavar="PNG", type=output_file, help="write memory against time to this file")
+    p.add_argument("--plot", metavar="PNG", type=png_file, help="write memory against time to this file")
     p.add_argument("--json", action="store_true")
 
 

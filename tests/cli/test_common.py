@@ -56,24 +56,39 @@ def test_the_metrics_table_fits_eight_columns_in_120_characters():
     assert len(rows) == 2 and "-3253.9±1627.0" in rows[0] and "0.376±0.188" in rows[0], rows
 
 
-def test_an_output_file_that_is_a_directory_is_refused_before_any_work(capsys, tmp_path):
+def test_an_output_file_that_is_a_directory_or_of_another_format_is_refused_at_once(capsys,
+                                                                                   tmp_path):
     """Every flag that names a file to write: refused while parsing, not after the command's work
-    (a soak of hours, a rollout, an export)."""
+    (a soak of hours, a rollout, an export), when it is a directory or its suffix is not the
+    format written."""
     import pytest
     from services.cli import build_parser
-    folder = str(tmp_path)
-    for argv, flag in ((["render", "--policy", "greedy", "--out", folder], "--out"),
-                       (["export", "--checkpoint", "x.pt", "--out", folder], "--out"),
-                       (["plot", "--run-dir", folder, "--out", folder], "--out"),
-                       (["env", "rollout", "--render", folder], "--render"),
-                       (["bench", "soak", "--plot", folder], "--plot"),
-                       (["experiment", "report", folder, "--marl-eval", folder], "--marl-eval")):
+    gif, png = tmp_path / "d.gif", tmp_path / "d.png"
+    gif.mkdir()
+    png.mkdir()
+    cases = [(["render", "--policy", "greedy", "--out", str(gif)], "--out", gif),
+             (["export", "--checkpoint", "x.pt", "--out", str(tmp_path)], "--out", tmp_path),
+             (["plot", "--run-dir", ".", "--out", str(png)], "--out", png),
+             (["env", "rollout", "--render", str(gif)], "--render", gif),
+             (["bench", "soak", "--plot", str(png)], "--plot", png),
+             (["experiment", "report", ".", "--marl-eval", str(tmp_path)], "--marl-eval",
+              tmp_path)]
+    for argv, flag, folder in cases:
         with pytest.raises(SystemExit) as stop:
             build_parser().parse_args(argv)
         err = capsys.readouterr().err
         assert stop.value.code == 2 and err.count("\n") == 1, err
         assert f"argument {flag}: {folder} is a directory; expected a file path" in err, err
-    assert list(tmp_path.iterdir()) == []
+    for argv, flag, expected in ((["render", "--policy", "greedy", "--out", "e.txt"], "--out",
+                                  ".gif"),
+                                 (["plot", "--run-dir", ".", "--out", "c.gif"], "--out", ".png"),
+                                 (["env", "rollout", "--render", "e.png"], "--render", ".gif"),
+                                 (["bench", "soak", "--plot", "m.svg"], "--plot", ".png")):
+        with pytest.raises(SystemExit) as stop:
+            build_parser().parse_args(argv)
+        err = capsys.readouterr().err
+        assert stop.value.code == 2 and f"argument {flag}: expected a {expected} path" in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.gif", "d.png"]
 
 
 def test_a_negative_gpu_share_is_refused_while_parsing(capsys, tmp_path):
@@ -86,3 +101,13 @@ def test_a_negative_gpu_share_is_refused_while_parsing(capsys, tmp_path):
         err = capsys.readouterr().err
         assert stop.value.code == 2 and err.count("\n") == 1 and "--gpus-per-trial" in err, err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_an_int_list_refuses_an_empty_item():
+    import argparse
+    import pytest
+    from sagmcs.cli.common import int_list
+    assert int_list("16,64") == [16, 64] and int_list("4") == [4]
+    for text in ("4,,8", "4,", ""):
+        with pytest.raises(argparse.ArgumentTypeError):
+            int_list(text)
