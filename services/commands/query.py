@@ -173,8 +173,11 @@ def _rpc_error(exc: grpc.RpcError, target: str) -> QueryError:
     detail = detail.strip().splitlines()[0] if detail.strip() else code.name
     if code == grpc.StatusCode.INVALID_ARGUMENT:
         return QueryError(detail, status=2)
-    if code in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED):
-        return QueryError(f"cannot reach {target} ({code.name.lower()}: {detail})")
+    if code == grpc.StatusCode.DEADLINE_EXCEEDED:
+        return QueryError(f"no answer from {target} within the deadline (--timeout; "
+                          f"deadline_exceeded: {detail})")
+    if code == grpc.StatusCode.UNAVAILABLE:
+        return QueryError(f"cannot reach {target} (unavailable: {detail})")
     return QueryError(f"{code.name.lower()}: {detail}")
 
 

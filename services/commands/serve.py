@@ -46,8 +46,23 @@ def run(args) -> int:
     except ValueError as exc:
         print(f"sagmcs serve: error: {exc}", file=sys.stderr)
         return 2
-    if not os.path.isfile(os.path.join(args.run_dir, "config.json")):
+    config = os.path.join(args.run_dir, "config.json")
+    if not os.path.isfile(config):
         print(f"sagmcs serve: error: --run-dir: {args.run_dir} holds no run (no config.json)",
+              file=sys.stderr)
+        return 2
+    import json
+
+    from sagmcs.config import ConfigError, config_from_dict
+    try:                # the run's world (read as the source reads it): what Evaluate plays
+        with open(config) as f:
+            data = json.load(f)
+        if not isinstance(data, dict):
+            raise ValueError("not a JSON object")
+        config_from_dict(data, stored=True)
+    except (ValueError, TypeError, AttributeError, ConfigError) as exc:
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        print(f"sagmcs serve: error: --run-dir: {config} is not a run's config ({reason})",
               file=sys.stderr)
         return 2
     source = RunDirSource(args.run_dir)

@@ -67,3 +67,13 @@ def test_serve_refuses_a_taken_port_in_one_line(trained_run):
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr == (f"sagmcs serve: error: gRPC: cannot bind 127.0.0.1:{port} "
                            "(Address already in use)\n"), proc.stderr
+
+
+def test_serve_refuses_a_run_whose_config_is_broken(tmp_path):
+    (tmp_path / "config.json").write_text("{not json")
+    proc = subprocess.run([sys.executable, "-m", "services.cli", "serve", "--run-dir",
+                           str(tmp_path), "--grpc-port", "0", "--metrics-port", "0"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "config.json is not a run's config (" in lines[0], proc.stderr

@@ -214,8 +214,9 @@ def test_a_silent_server_ends_each_call_at_the_timeout(silent_server, command):
     """A server that never answers: the call ends with its --timeout deadline (DEADLINE_EXCEEDED,
     exit 1), not with a hang; evaluate's default deadline is 600 s, so its answer here comes from
     --timeout 1.5 (the subprocess itself is killed after 60 s)."""
-    one_line_error(query(command, "--target", silent_server, "--timeout", 1.5), 1, "cannot reach",
-                   silent_server, "(deadline_exceeded:")
+    one_line_error(query(command, "--target", silent_server, "--timeout", 1.5), 1,
+                   f"no answer from {silent_server} within the deadline (--timeout; "
+                   "deadline_exceeded:")
 
 
 def test_a_silent_server_ends_the_watch_at_the_timeout(silent_server):
