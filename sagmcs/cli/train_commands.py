@@ -207,7 +207,7 @@ def add_parsers(sub) -> dict:
         p.add_argument("--checkpoint", help="checkpoint file, run directory, or exported "
                                             "policy (.pt or .onnx)")
         p.add_argument("--policy", choices=["random", "greedy"])
-        p.add_argument("--preset", help="evaluate on this preset (default: the checkpoint's)")
+        p.add_argument("--preset", help=f"{name} on this preset (default: the checkpoint's)")
         p.add_argument("--set", action="append", metavar="KEY=VALUE")
         p.add_argument("--seed", type=int, default=12345)
         p.add_argument("--shield", choices=["on", "off"],
