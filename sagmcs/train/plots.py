@@ -10,7 +10,9 @@ from sagmcs.train.rundir import RunDir, read_jsonl
 
 PANELS = (("cfe", "CFE"), ("reward", "episodic reward"),
           ("drained_share", "share of UAV-steps drained"))
-COLOURS = ("tab:blue", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
+#: One per run (red and green are the references'); past eight runs the colours repeat dotted.
+COLOURS = ("tab:blue", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive",
+           "tab:cyan", "tab:gray")
 
 
 def plot_learning_curves(run_dirs: str | Path | list[str | Path], out: str | Path,
@@ -38,7 +40,8 @@ def plot_learning_curves(run_dirs: str | Path | list[str | Path], out: str | Pat
     single = len(runs) == 1
     for i, (metric, label) in enumerate(panels):
         ax = fig.add_subplot(1, len(panels), i + 1)
-        for (name, evals, training), colour in zip(runs, COLOURS * len(runs)):
+        for j, (name, evals, training) in enumerate(runs):
+            colour, style = COLOURS[j % len(COLOURS)], ("-", ":")[j // len(COLOURS) % 2]
             train_key = {"cfe": "train_cfe", "reward": "train_reward"}.get(metric)
             if single and training and train_key:
                 ax.plot([t["episode"] for t in training], [t[train_key] for t in training],
@@ -46,7 +49,7 @@ def plot_learning_curves(run_dirs: str | Path | list[str | Path], out: str | Pat
             points = [(e["episode"], e[metric]["mean"], e[metric]["std"]) for e in evals
                       if metric in e]
             episodes, mean, std = (list(v) for v in zip(*points))
-            ax.plot(episodes, mean, color=colour, lw=2 if single else 1.4,
+            ax.plot(episodes, mean, color=colour, ls=style, lw=2 if single else 1.4,
                     label="evaluation (fixed seeds)" if single else name)
             if single:
                 ax.fill_between(episodes, [m - s for m, s in zip(mean, std)],
