@@ -94,21 +94,6 @@ def security_from_args(args, host: str) -> tuple[str | None, TlsConfig | None]:
     return args.token, TlsConfig(args.tls_cert, args.tls_key)
 
 
-def check_port_free(what: str, host: str, port: int | None) -> None:
-    """OSError "{what}: cannot bind host:port (Address already in use)" when a fixed ``port``
-    (not None, not 0: any free one) is taken on ``host``, probed as the servers bind (with
-    SO_REUSEADDR; a bracketed IPv6 host too), before anything starts."""
-    import socket
-    if not port:
-        return
-    family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    try:
-        socket.create_server((host.strip("[]"), port), family=family).close()
-    except OSError as exc:
-        why = os.strerror(exc.errno) if exc.errno else str(exc)
-        raise OSError(f"{what}: cannot bind {host}:{port} ({why})") from None
-
-
 def _ssl_reason(exc: Exception) -> str:
     return getattr(exc, "reason", None) or str(exc).splitlines()[0] or type(exc).__name__
 
@@ -137,4 +122,4 @@ def check_tls_ca(path: str) -> None:
 
 
 __all__ = ["CONFIG_PORT", "add_security_args", "add_distributed_train_args", "add_serve_args", "DISTRIBUTED_ONLY",
-           "check_port_free", "check_tls_ca", "check_tls_pair", "security_from_args"]
+           "check_tls_ca", "check_tls_pair", "security_from_args"]

@@ -13,7 +13,8 @@ import sys
 import threading
 
 from services.api.grpc_server import serve
-from services.commands.flags import add_serve_args, check_port_free, security_from_args
+from services.api.ports import check_port_free
+from services.commands.flags import add_serve_args, security_from_args
 from services.api.run_source import RunDirSource
 from services.api.metrics import MetricsExporter
 

@@ -173,7 +173,7 @@ def check_ports_free(endpoints: Endpoints, default_host: str) -> None:
     """Fails at once, with the error the servers would give, when a fixed port of ``endpoints``
     is taken: before Ray and the actors start (~20 s on 2 cores), not after. The servers bind
     again later; a port taken in between fails there, with the same message."""
-    from services.commands.flags import check_port_free
+    from services.api.ports import check_port_free
     host = endpoints.host or default_host
     for what, port in (("metrics", endpoints.metrics_port), ("gRPC", endpoints.grpc_port)):
         check_port_free(what, host, port)

@@ -1,4 +1,5 @@
-"""The service commands' flags are checked before anything starts (services/commands/flags.py):
+"""The service commands' flags are checked before anything starts (services/commands/flags.py,
+services/api/ports.py):
 a text file or a key of another certificate as the API's TLS files, and a taken port, are one
 line and exit status 2, not a gRPC bind failure (after Ray started, for train) with C-core
 logs before it."""
