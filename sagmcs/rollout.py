@@ -13,10 +13,10 @@ from sagmcs.config import Config
 from sagmcs.core import Policy
 from sagmcs.env.batched import SagMcsEnv
 from sagmcs.env.metrics import DIAGNOSTIC_NAMES, METRIC_NAMES
-from sagmcs.seeds import check_eval_seed
+from sagmcs.seeds import EVAL_BATCH, check_eval_seed
 
 #: Episodes stepped together in one batched env.
-MAX_BATCH = 64
+MAX_BATCH = EVAL_BATCH
 
 
 def play_episodes(env: SagMcsEnv, policy: Policy, seed: int | None, hidden_size: int = 0,

@@ -10,11 +10,18 @@ from __future__ import annotations
 import numpy as np
 
 TRAIN_SEED_BASE = 2**32
+#: Episodes an evaluation steps together in one batched env (seed + b for batch b).
+EVAL_BATCH = 64
 
 
 def episode_seed(seed: int, batch: int) -> int:
     """Seed of training batch ``batch`` of a run with ``learning.seed`` = ``seed``."""
     return TRAIN_SEED_BASE + int(np.random.SeedSequence([seed, batch, 0x5A6]).generate_state(1)[0])
+
+
+def eval_batches(episodes: int) -> int:
+    """How many batches (so seeds) an evaluation of ``episodes`` episodes uses."""
+    return -(-int(episodes) // EVAL_BATCH)
 
 
 def check_eval_seed(seed: int, batches: int = 1) -> None:

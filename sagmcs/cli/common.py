@@ -54,26 +54,25 @@ def positive_int(text: str) -> int:
     return _integer(text, "an integer", lambda v: v >= 1, "an integer >= 1")
 
 
-def positive_float(text: str) -> float:
-    """A finite number > 0 (seconds, intervals): ``nan``, ``inf``, 0 and below are refused."""
+def _finite(text: str, ok, expected: str) -> float:
+    """``text`` as a finite float with ``ok(value)``; ArgumentTypeError "expected {expected}"."""
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text}")
+    if not (math.isfinite(value) and ok(value)):
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text}")
     return value
+
+
+def positive_float(text: str) -> float:
+    """A finite number > 0 (seconds, intervals): ``nan``, ``inf``, 0 and below are refused."""
+    return _finite(text, lambda v: v > 0, "a finite number > 0")
 
 
 def nonnegative_float(text: str) -> float:
     """A finite number >= 0 (a GPU share)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text}")
-    return value
+    return _finite(text, lambda v: v >= 0, "a finite number >= 0")
 
 
 def port(text: str) -> int:

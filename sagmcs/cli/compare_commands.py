@@ -69,9 +69,9 @@ def _policies(args):
 
 
 def cmd_compare(args) -> int:
-    from sagmcs.seeds import check_eval_seed
+    from sagmcs.seeds import check_eval_seed, eval_batches
 
-    check_eval_seed(args.seed, -(-args.episodes // 64))      # bad input first, before torch
+    check_eval_seed(args.seed, eval_batches(args.episodes))      # bad input first, before torch
     if args.dropout is not None and not 0.0 <= args.dropout <= 1.0:
         raise UsageError(f"--dropout: must be a probability in [0, 1], got {args.dropout}")
     base, policies = _policies(args)

@@ -51,9 +51,9 @@ def cmd_experiment_report(args) -> int:
 
     from sagmcs.experiment import Grid
     from sagmcs.experiment.report import build_report, write_report
-    from sagmcs.seeds import check_eval_seed
+    from sagmcs.seeds import check_eval_seed, eval_batches
     grid = Grid.open(args.dir)
-    check_eval_seed(args.seed, -(-args.episodes // 64))
+    check_eval_seed(args.seed, eval_batches(args.episodes))
     if not any(t.status().state == "done" for t in grid.trials()):
         raise UsageError(f"report: no finished trial in {grid.path} yet "
                          f"(sagmcs experiment status {grid.path})")

@@ -182,9 +182,9 @@ class EvaluatorServicer(pb_grpc.EvaluatorServicer):
         if seed is not None and seed < 0:
             context.abort(grpc.StatusCode.INVALID_ARGUMENT, f"seed: must be >= 0, got {seed}")
         if seed is not None:
-            from sagmcs.seeds import check_eval_seed
+            from sagmcs.seeds import check_eval_seed, eval_batches
             try:                               # held out: below the training worlds' seeds
-                check_eval_seed(seed, -(-request.episodes // 64))
+                check_eval_seed(seed, eval_batches(request.episodes))
             except ValueError as exc:
                 context.abort(grpc.StatusCode.INVALID_ARGUMENT, str(exc))
         dropout = request.comm_dropout if request.HasField("comm_dropout") else None
