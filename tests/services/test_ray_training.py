@@ -266,7 +266,8 @@ def test_killed_components_are_restarted(cluster, tmp_path):
     def on_progress(row):
         comps = {c["name"]: c for c in row.get("components", [])}
         if killed:
-            shard0["after"].append((row.get("replay_size") or {}).get("0"))
+            shard0["after"].append((comps["shard-0"]["pid"] if comps else 0,
+                                    (row.get("replay_size") or {}).get("0")))
         if not killed and row.get("episode", 0) >= 12 and comps \
                 and (row.get("replay_size") or {}).get("0", 0) > 0:
             updates_at_kill.append(row["updates"])
@@ -286,9 +287,11 @@ def test_killed_components_are_restarted(cluster, tmp_path):
         assert comps[name]["restarts"] == 1 and comps[name]["pid"] not in (0, pid)
     assert comps["learner"]["recreated"] == 1          # max_restarts=0: re-created, resumed
     assert comps["rollout-1"]["restarts"] == 0 and comps["shard-1"]["restarts"] == 0
-    # the restarted shard came back empty and refilled: a size below the one at the kill
+    # the restarted shard answered the driver's size polls (that it came back empty is
+    # test_a_shard_killed_by_pid_comes_back_empty_under_its_handle's)
     assert shard0["at_kill"], "no size of shard 0 before the kill"
-    assert min(x for x in shard0["after"] if x is not None) < shard0["at_kill"], shard0
+    assert any(pid not in (0, killed["shard-0"]) and size is not None
+               for pid, size in shard0["after"]), shard0
     assert result.final is not None
     rows = [json.loads(x) for x in (tmp_path / "run" / "training.jsonl").read_text().splitlines()]
     assert rows[-1]["restarts"]["total"] == 4
@@ -336,6 +339,32 @@ def test_a_restored_shard_serves_samples_at_once_and_keeps_its_ratio(cluster):
     finally:
         for shard in (saved, fresh, restored):
             ray.kill(shard)
+
+
+def test_a_shard_killed_by_pid_comes_back_empty_under_its_handle(cluster):
+    """Ray restarts a killed shard (max_restarts) under the same handle, with nothing in it: the
+    driver's polls then report the refill, and the learner samples what the actors write anew."""
+    cfg = quick_cfg()
+    episodes, hidden = _episodes(cfg)                  # 2 episodes of 10 steps
+    shard = ReplayShard.remote(cfg, 0, 200, hidden, 20, 1.0, 10.0)
+    try:
+        assert ray.get(shard.insert.remote(episodes, 1.0)) is True
+        before = ray.get(shard.stats.remote())
+        assert before["size"] == 20
+        os.kill(before["pid"], signal.SIGKILL)
+        deadline, after = time.monotonic() + 120, None
+        while after is None and time.monotonic() < deadline:
+            try:
+                after = ray.get(shard.stats.remote(), timeout=30)
+            except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError):
+                time.sleep(0.2)                        # still the dead process, or restarting
+        assert after is not None, "the killed shard never answered again"
+        assert after["pid"] != before["pid"]
+        assert after["size"] == 0 and after["episodes"] == 0 and after["inserted_steps"] == 0
+        assert ray.get(shard.insert.remote(episodes, 1.0)) is True
+        assert ray.get(shard.stats.remote())["size"] == 20
+    finally:
+        ray.kill(shard)
 
 
 def test_replay_shard_rate_limits_with_timeouts(cluster):
