@@ -189,8 +189,10 @@ def add_parsers(sub) -> None:
                    help="a reference policy (repeatable)")
     p.add_argument("--preset", help="world preset (default: the first checkpoint's config)")
     p.add_argument("--config", help="world config file (default: the first checkpoint's)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE")
-    p.add_argument("--episodes", type=positive_int, default=128)
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a config field, e.g. --set env.num_uavs=10 (repeatable)")
+    p.add_argument("--episodes", type=positive_int, default=128,
+                   help="held-out worlds, the same for every policy (default 128)")
     p.add_argument("--seed", type=int, default=2026, help="first evaluation seed (held out: "
                    "training worlds use seeds >= 2**32)")
     p.add_argument("--dropout", type=float, help="comm dropout (default: the config's)")

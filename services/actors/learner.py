@@ -57,6 +57,9 @@ class LearnerTimings:
     group_wait_s: float = 0.0
     """Of the update seconds, those rank 0 of a learner group waited in the gradients'
     all-reduce: for it and for slower ranks (0 for one learner)."""
+    updates: int = 0
+    """The updates these totals are of (the run's update counter can be ahead of them: a
+    checkpoint reports the updates of a train call still in flight)."""
 
     def row(self) -> dict[str, float]:
         """The fields as a training row's ``learner_*`` keys."""
@@ -175,6 +178,7 @@ class LearnerActor:
         self.sample_failures = 0
         self.wait_seconds = self.update_seconds = 0.0     # waiting for batches / in updates
         self.update_cpu_seconds = 0.0       # the CPU time of this thread in updates
+        self.timed_updates = 0              # the updates those seconds are of
         self.fault = FaultPoint("learner")
         # (a group's ranks compute the next batch's targets while their gradients reduce)
         self.targets = TargetPrefetch(self.learner, helper_cpus) \
@@ -375,6 +379,7 @@ class LearnerActor:
                 self.stats = self.learner.update(batch, next_q=given)
             self.update_seconds += time.monotonic() - computed
             self.update_cpu_seconds += time.thread_time() - cpu
+            self.timed_updates += 1
             self._send_target()
             self.updates += 1
             done += 1
@@ -392,7 +397,7 @@ class LearnerActor:
                     self.wait_seconds, self.update_seconds, self.update_cpu_seconds,
                     self.from_shards, self.targets.used if self.targets is not None
                     else getattr(self.learner, "ahead_used", 0),
-                    self.learner.group_wait_s)}
+                    self.learner.group_wait_s, self.timed_updates)}
 
     def _given(self, batch: dict[str, Any]):
         """The batch's target values from the shards, if of the learner's current target."""

@@ -132,7 +132,8 @@ class ReplayShard:
             self.torch_thread, self.targets.load, weights, version)
 
     async def stats(self) -> dict[str, Any]:
-        self.fault.tick()
+        if len(self.replay):             # shard:N counts the polls once the actors' data is in
+            self.fault.tick()
         return {"index": self.index, "pid": os.getpid(), "size": len(self.replay),
                 "episodes": self.replay.num_episodes, "inserts": self.inserts,
                 "samples": self.samples, "inserted_steps": self.limiter.inserted,

@@ -50,13 +50,16 @@ class _Rows:
                "updates_per_s": updates / window}
         if "learner_update_s" in last:      # the Ray learner's own timing (None: no update then)
             busy = last["learner_update_s"] - mid["learner_update_s"]
-            out["learner_ms_per_update"] = 1e3 * busy / updates if updates > 0 else None
+            # the learner's own count: the run's can be ahead of its timings (a checkpoint)
+            timed = (last["learner_updates"] - mid.get("learner_updates", 0)
+                     if "learner_updates" in last else updates)
+            out["learner_ms_per_update"] = 1e3 * busy / timed if timed > 0 else None
             out["learner_busy"] = busy / window
             ran = last.get("learner_update_cpu_s", 0.0) - mid.get("learner_update_cpu_s", 0.0)
             out["learner_cpu_share"] = ran / busy if busy > 0 else None
-            for key in ("targets_from_shards", "targets_ahead"):     # shares of the updates
+            for key in ("targets_from_shards", "targets_ahead"):     # shares of those updates
                 given = last.get(f"learner_{key}", 0) - mid.get(f"learner_{key}", 0)
-                out[key] = given / updates if updates > 0 else None
+                out[key] = given / timed if timed > 0 else None
         return out
 
 

@@ -74,7 +74,9 @@ class Driver:
         self.replay_size: dict[str, int] = {}
         self.lags: list[float] = []
         self.learner_time = LearnerTimings()
-        self.last_stats = time.monotonic()
+        self.last_stats = -float("inf")      # the first round of size polls goes out at once
+        self.runs_handled = 0                 # rollout results handled so far
+        self.train_after_runs = 0             # ... when the train call in flight was submitted
 
     # ------------------------------------------------------------------ submitting work
     def _submit(self, kind: str, comp: Component, ref) -> None:
@@ -96,6 +98,7 @@ class Driver:
 
     def _submit_train(self) -> None:
         learner = self.service.learner
+        self.train_after_runs = self.runs_handled
         self._submit("train", learner, learner.handle.train.remote(self.updates_per_call,
                                                                   progress=self.loop.progress()))
 
@@ -137,8 +140,12 @@ class Driver:
             self._submit_run(comp)
         elif kind == "train":               # a re-created learner was made with the shards
             self._submit_train()
-        elif kind == "stats" and recreated:     # the learner needs the new shard
-            self.service.learner.handle.set_shards.remote([s.handle for s in self.service.shards])
+        elif kind == "stats":
+            # its size is unknown until it answers again (a restarted shard comes back empty)
+            self.replay_size.pop(str(self.service.shards.index(comp)), None)
+            if recreated:                       # the learner needs the new shard
+                self.service.learner.handle.set_shards.remote(
+                    [s.handle for s in self.service.shards])
 
     # ------------------------------------------------------------------ one handler per result
     def on_run(self, actor: Component, out: dict[str, Any]) -> None:
@@ -146,6 +153,7 @@ class Driver:
         if out["train_reward"] is not None:
             final = {"reward": [out["train_reward"]], "cfe": [out["train_cfe"]]}
         self.loop.acted(out["episodes"], out["env_steps"], final, out["epsilon"])
+        self.runs_handled += 1
         if not self._acting_done():
             self._submit_run(actor)
         if out["episodes"]:
@@ -178,8 +186,9 @@ class Driver:
                 **self.learner_time.row(), "weights_version": self.counters.weights_version,
                 "alpha": self.loop.alpha, **self.loop.stats})
         # after the last rollout the learner drains what the replay ratio still allows, as the
-        # serial trainer does after its last batch
-        if self._pending("run") or out["done"] > 0:
+        # serial trainer does after its last batch: until a call that saw every insert (one
+        # submitted after the last rollout result) finds nothing left to sample
+        if self._pending("run") or out["done"] > 0 or self.train_after_runs < self.runs_handled:
             self._submit_train()
 
     def on_stats(self, shard: Component, out: dict[str, Any]) -> None:
@@ -202,7 +211,9 @@ class Driver:
             for s in self.service.shards:
                 if ("stats", id(s)) not in busy:
                     self._submit("stats", s, s.handle.stats.remote())
-            self.last_stats = time.monotonic()
+            self.last_stats = -float("inf")      # the first round of size polls goes out at once
+        self.runs_handled = 0                 # rollout results handled so far
+        self.train_after_runs = 0             # ... when the train call in flight was submitted
         if self.loop.checkpoint_due():
             self.loop.checkpointed()
             self._periodic_save()

@@ -129,7 +129,10 @@ def train_distributed(cfg: Config, run_dir: str | Path, *, resume: bool = False,
             stored = ray.get(service.learner.handle.resumed_counters.remote()) if resume else {}
             if stored:
                 counters = Counters(**{k: int(stored.get(k, 0)) for k in vars(counters)})
-            loop = TrainingLoop(cfg, run, counters, on_progress, duration, tensorboard)
+            # until the learner's first update the rows carry the checkpoint's temperature
+            alpha = ((payload or {}).get("learner") or {}).get("alpha")
+            alpha = None if alpha is None else float(alpha)     # MAAC's is fixed: none stored
+            loop = TrainingLoop(cfg, run, counters, on_progress, duration, tensorboard, alpha=alpha)
             driving = True
             driver = Driver(cfg, run, service, loop, updates_per_call(cfg),
                             exporter, lambda: ports)

@@ -141,3 +141,23 @@ def test_rounds_get_a_column_and_a_summary_table(capsys):
     assert cells[4:] == [["serial", "190", "19.0", "1.00 (1.00–1.00)", "–", "1.00 (1.00–1.00)", "–"],
                          ["ray, 2 actors", "204", "18.9", "1.07 (1.05–1.09)", "1.07 (0.84–1.36)",
                           "1.00 (0.95–1.05)", "1.00 (0.53–1.89)"]]
+
+
+def test_learner_shares_are_of_the_learners_own_updates():
+    """A checkpoint moves the run's update counter ahead of the learner's timings (a train call
+    still in flight): the per-update time and the target shares divide by the learner's count."""
+    from services.bench.system import _Rows
+    rows = _Rows()
+
+    def row(updates, learner_updates, busy, from_shards):
+        return {"env_steps_per_s": 100.0, "updates_per_s": 1.0, "env_steps": 10 * updates,
+                "updates": updates, "learner_update_s": busy, "learner_update_cpu_s": busy,
+                "learner_updates": learner_updates, "learner_targets_from_shards": from_shards,
+                "learner_targets_ahead": 0}
+    for r in (row(0, 0, 0.0, 0), row(10, 10, 1.0, 10), row(22, 20, 2.0, 20)):
+        rows(r)
+        rows.rows[-1] = (float(len(rows.rows)), r)        # one second apart
+    out = rows.rates(3.0)
+    assert out["updates_per_s"] == 12.0                   # the run's own count, 10 → 22
+    assert out["targets_from_shards"] == 1.0              # 10 of the learner's 10, not of 12
+    assert out["learner_ms_per_update"] == pytest.approx(100.0)

@@ -77,11 +77,16 @@ class Driver:
             self.proc.wait()
 
 
-def rows(path):
-    """Every line of a record file, each parsed (a torn or glued line fails here)."""
+def rows(path, polling=True):
+    """Every line of a record file, each parsed (a torn or glued line fails here). While
+    ``polling``, a last line without its newline yet (an append still being written) is left
+    for the next read; after the driver's exit every line counts."""
     if not path.is_file():
         return []
-    return [json.loads(line) for line in path.read_text().splitlines()]
+    text = path.read_text()
+    if polling and not text.endswith("\n"):
+        text = text[:text.rfind("\n") + 1]
+    return [json.loads(line) for line in text.splitlines()]
 
 
 def wait_for(predicate, what, driver):
@@ -123,10 +128,15 @@ def test_chaos_kills_then_sigterm_then_resume(tmp_path):
             last_pid: dict[str, int] = {}
             for kills, name in enumerate(victims, start=1):
                 time.sleep(rng.uniform(0.2, 2.5))           # a random moment
-                wait_for(lambda: (c := components(stub).get(name)) is not None and c.pid > 0
-                         and c.pid != last_pid.get(name) and c.state == "running",
-                         f"{name} running with a new pid", driver)
-                pid = last_pid[name] = components(stub)[name].pid
+                seen = {}          # the status reply that the wait accepted: its pid is killed
+
+                def running_anew():
+                    c = seen["c"] = components(stub).get(name)
+                    return c is not None and c.pid > 0 and c.pid != last_pid.get(name) \
+                        and c.state == "running"
+                wait_for(running_anew, f"{name} running with a new pid", driver)
+                pid = last_pid[name] = seen["c"].pid
+                assert pid > 0
                 updates_before = rows(training)[-1]["updates"]
                 os.kill(pid, signal.SIGKILL)
                 wait_for(lambda: (r := rows(training)[-1])["restarts"]["total"] >= kills
@@ -157,7 +167,7 @@ def test_chaos_kills_then_sigterm_then_resume(tmp_path):
     assert final["updates"] > stopped["updates"]
     assert final["weights_version"] > stopped["weights_version"]
 
-    train_rows, eval_rows = rows(training), rows(evaluations)
+    train_rows, eval_rows = rows(training, polling=False), rows(evaluations, polling=False)
     for key in ("episode", "env_steps", "updates", "weights_version"):
         values = [r[key] for r in train_rows]
         assert values == sorted(values), (key, values)

@@ -129,7 +129,7 @@ def test_joins_a_cluster_started_by_ray_start(joined_run):
 @pytest.mark.parametrize("fault, component, kept", [
     ("rollout:3", "rollout-", "final checkpoint written"),
     ("learner:4", "learner", "the last periodic checkpoint is kept"),
-    ("shard:5", "shard-", "final checkpoint written"),   # its 5th stats poll, ~5 s in
+    ("shard:3", "shard-", "final checkpoint written"),   # its 3rd stats poll holding steps
     ("evaluator:1", "evaluator", "final checkpoint written"),
 ])
 def test_a_bug_in_an_actor_task_stops_training_cleanly(tmp_path, fault, component, kept,

@@ -411,12 +411,22 @@ def test_a_run_stopped_by_sigterm_at_a_random_moment_resumes_to_bit_identical_we
 
     whole = train(tmp_path / "whole")
     assert whole.wait(timeout=300) == 0, whole.stderr.read()[-2000:]
+    # the moment by progress, not by the clock (a fast machine ends the run within seconds):
+    # after the k-th of the whole run's rows, k leaving at least three rows to go, and a little
+    # more, so that the signal finds it acting, learning, evaluating or checkpointing
+    total = len((tmp_path / "whole" / "training.jsonl").read_text().splitlines())
+    assert total >= 4, total
+    k = random.randint(1, total - 3)
     parts = train(tmp_path / "parts")
     rows = tmp_path / "parts" / "training.jsonl"
+
+    def written() -> int:
+        return len(rows.read_text().splitlines()) if rows.is_file() else 0
+
     deadline = time.monotonic() + 240
-    while not rows.is_file() and time.monotonic() < deadline and parts.poll() is None:
-        time.sleep(0.01)
-    time.sleep(random.uniform(0.0, 3.0))          # into the run: acting, learning, evaluating
+    while written() < k and time.monotonic() < deadline and parts.poll() is None:
+        time.sleep(0.005)
+    time.sleep(random.uniform(0.0, 0.1))
     parts.send_signal(signal.SIGTERM)
     out, err = parts.communicate(timeout=240)
     assert parts.returncode == 128 + signal.SIGTERM, (
