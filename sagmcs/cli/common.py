@@ -103,6 +103,20 @@ gif_file = _output_of(".gif")
 png_file = _output_of(".png")
 
 
+def dropout_list(text: str | None) -> list[float | None]:
+    """``--dropout``'s comma-separated probabilities; [None] (the config's) when not given."""
+    if text is None:
+        return [None]
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise UsageError(f"--dropout: expected comma-separated numbers, got {text!r}") from None
+    bad = [v for v in values if not 0.0 <= v <= 1.0]
+    if bad or not values:
+        raise UsageError(f"--dropout: every value must be a probability in [0, 1], got {text!r}")
+    return values
+
+
 def int_list(text: str) -> list[int]:
     """Comma-separated integers >= 1 ("1,2,4"); an empty item ("4,,8") is refused."""
     return [positive_int(part) for part in text.split(",")]

@@ -69,51 +69,66 @@ def _policies(args):
 
 
 def cmd_compare(args) -> int:
+    from sagmcs.cli.common import dropout_list
     from sagmcs.seeds import check_eval_seed, eval_batches
 
     check_eval_seed(args.seed, eval_batches(args.episodes))      # bad input first, before torch
-    if args.dropout is not None and not 0.0 <= args.dropout <= 1.0:
-        raise UsageError(f"--dropout: must be a probability in [0, 1], got {args.dropout}")
+    dropouts = dropout_list(args.dropout)
     base, policies = _policies(args)
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from sagmcs.compare import COMPARE_METRICS, compare
-    from sagmcs.deploy.onnx_policy import evaluate_loaded
-    from sagmcs.policies import make_policy
-    from sagmcs.rollout import evaluate_policy
-    steps = len(policies) * args.episodes * base.env.episode_length
+    steps = len(dropouts) * len(policies) * args.episodes * base.env.episode_length
     columns = (TextColumn("[bold]compare[/] {task.fields[policy]}"), BarColumn(),
                MofNCompleteColumn(), TextColumn("env steps"), TimeElapsedColumn())
-    runs = []
+    tables = []          # (comm dropout, rows): the same worlds for every policy at each
     with Progress(*columns, console=console(stderr=True), disable=args.json) as progress:
         task = progress.add_task("compare", total=steps, policy="")
-        advance = lambda n: progress.advance(task, n)  # noqa: E731
-        for label, cfg, payload, name in policies:
-            progress.update(task, policy=label)
-            if payload is None:
-                result = evaluate_policy(cfg, lambda env, n=name: make_policy(n, env, seed=args.seed),
-                                         args.episodes, seed=args.seed, dropout=args.dropout,
-                                         on_step=advance)
-            else:
-                result = evaluate_loaded(cfg, payload, args.episodes, args.seed,
-                                         dropout=args.dropout, on_step=advance)
-            runs.append((label, result))
-    rows = compare(runs)
-    dropout = base.env.comm_dropout if args.dropout is None else args.dropout
+        for p in dropouts:
+            dropout = base.env.comm_dropout if p is None else p
+            runs = _evaluate_all(policies, args, p, progress, task,
+                                 f" (dropout {dropout:g})" if len(dropouts) > 1 else "")
+            tables.append((dropout, compare(runs)))
     if args.json:
-        print(json.dumps({"preset": base.preset, "episodes": args.episodes, "seed": args.seed,
-                          "comm_dropout": dropout, "policies": rows}))
+        head = {"preset": base.preset, "episodes": args.episodes, "seed": args.seed}
+        if len(tables) == 1:
+            (dropout, rows), = tables
+            print(json.dumps({**head, "comm_dropout": dropout, "policies": rows}))
+        else:
+            print(json.dumps({**head, "comparisons": [{"comm_dropout": d, "policies": rows}
+                                                      for d, rows in tables]}))
         return 0
-    policies = "1 policy" if len(rows) == 1 else f"{len(rows)} policies"
-    console().print(_table(f"{policies} on {base.preset}, {args.episodes} held-out "
-                           f"episodes (seed {args.seed}), comm dropout {dropout:g}",
-                           rows, COMPARE_METRICS))
-    first = rows[0]["policy"]
+    for dropout, rows in tables:
+        count = "1 policy" if len(rows) == 1 else f"{len(rows)} policies"
+        console().print(_table(f"{count} on {base.preset}, {args.episodes} held-out "
+                               f"episodes (seed {args.seed}), comm dropout {dropout:g}",
+                               rows, COMPARE_METRICS))
+    first = tables[0][1][0]["policy"]
     console().print(f"mean±std, [95 % CI of the mean: t for the reward, a percentile bootstrap for "
                     f"the rest, which cannot go below 0], p: Welch's t-test against {first} "
                     "(--json also has each p-value against greedy)")
     return 0
+
+
+def _evaluate_all(policies, args, dropout, progress, task, note: str):
+    """(label, per-episode results) of every policy on the same ``args.episodes`` worlds."""
+    from sagmcs.deploy.onnx_policy import evaluate_loaded
+    from sagmcs.policies import make_policy
+    from sagmcs.rollout import evaluate_policy
+    advance = lambda n: progress.advance(task, n)  # noqa: E731
+    runs = []
+    for label, cfg, payload, name in policies:
+        progress.update(task, policy=label + note)
+        if payload is None:
+            result = evaluate_policy(cfg, lambda env, n=name: make_policy(n, env, seed=args.seed),
+                                     args.episodes, seed=args.seed, dropout=dropout,
+                                     on_step=advance)
+        else:
+            result = evaluate_loaded(cfg, payload, args.episodes, args.seed, dropout=dropout,
+                                     on_step=advance)
+        runs.append((label, result))
+    return runs
 
 
 #: Column headings of the compare table (short, so that 8 metrics fit 120 columns).
@@ -195,7 +210,8 @@ def add_parsers(sub) -> None:
                    help="held-out worlds, the same for every policy (default 128)")
     p.add_argument("--seed", type=int, default=2026, help="first evaluation seed (held out: "
                    "training worlds use seeds >= 2**32)")
-    p.add_argument("--dropout", type=float, help="comm dropout (default: the config's)")
+    p.add_argument("--dropout", help="comm dropout, or comma-separated values: a table per value, "
+                                     "each on the same worlds (default: the config's)")
     p.add_argument("--shield", choices=["on", "off", "both"],
                    help="evaluate each checkpoint with its action shield on, off or both ways "
                         "(default: as its config says; model.action_shield)")

@@ -7,8 +7,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from sagmcs.cli.common import (UsageError, config_from_args, console, metrics_table,
-                               gif_file, png_file, stop_on_signals, training_bar)
+from sagmcs.cli.common import (UsageError, config_from_args, console, dropout_list, gif_file,
+                               metrics_table, png_file, stop_on_signals, training_bar)
 from sagmcs.config import Config, load_config
 
 
@@ -94,21 +94,8 @@ def _checkpoint_config(args) -> tuple[Config, dict | None]:
     return cfg, payload
 
 
-def _dropouts(text: str | None) -> list[float | None]:
-    if text is None:
-        return [None]
-    try:
-        values = [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise UsageError(f"--dropout: expected comma-separated numbers, got {text!r}") from None
-    bad = [v for v in values if not 0.0 <= v <= 1.0]
-    if bad or not values:
-        raise UsageError(f"--dropout: every value must be a probability in [0, 1], got {text!r}")
-    return values
-
-
 def cmd_evaluate(args) -> int:
-    dropouts = _dropouts(args.dropout)            # bad input first, before torch
+    dropouts = dropout_list(args.dropout)         # bad input first, before torch
     cfg, payload = _checkpoint_config(args)
 
     from sagmcs.deploy.onnx_policy import evaluate_loaded

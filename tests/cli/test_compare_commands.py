@@ -37,6 +37,21 @@ def test_compare_json_same_worlds_and_statistics(run_dir):
     assert "drained_share" in out["policies"][0]["metrics"]
 
 
+def test_compare_takes_a_list_of_dropouts_a_table_each_on_the_same_worlds(run_dir):
+    args = ("compare", "--checkpoint", str(run_dir), "--policy", "greedy", "--episodes", "4",
+            "--seed", "40")
+    out = json.loads(run(*args, "--dropout", "0,1", "--json").stdout)
+    assert "policies" not in out and [c["comm_dropout"] for c in out["comparisons"]] == [0.0, 1.0]
+    for comparison in out["comparisons"]:
+        assert [r["policy"] for r in comparison["policies"]] == ["run", "greedy"]
+        assert comparison["policies"][1]["metrics"]["cfe"]["p_vs_first"] is not None
+    alone = json.loads(run(*args, "--dropout", "1", "--json").stdout)
+    assert alone["comm_dropout"] == 1.0 and alone["policies"] == out["comparisons"][1]["policies"]
+    table = run(*args, "--dropout", "0,1").stdout
+    assert "comm dropout 0" in table and "comm dropout 1" in table
+    assert table.count("held-out episodes") == 2 and table.count("Welch") == 1
+
+
 def test_compare_shield_evaluates_each_checkpoint_with_and_without_its_action_shield(run_dir):
     out = json.loads(run("compare", "--checkpoint", str(run_dir), "--shield", "both",
                          "--episodes", "6", "--seed", "40", "--json").stdout)
