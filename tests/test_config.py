@@ -214,3 +214,15 @@ def test_paper_cpu_is_the_papers_world_with_cpu_learning_settings():
     assert differ and differ <= shaping
     assert cpu.model.shared_satellite and cpu.model.station_features
     assert cpu.learning.precision == "auto" and cpu.learning.lr_final_fraction < 1
+
+
+def test_local_second_channels_is_a_positive_int():
+    assert load_config("paper-cpu").model.local_second_channels == 32          # the paper's
+    cfg = load_config("tiny", ["model.local_second_channels=16"])
+    import torch
+    from sagmcs.models import build_model
+    conv2 = [m for m in build_model(cfg.model, cfg.env).encoder.local_net.modules()
+             if isinstance(m, torch.nn.Conv2d)][1]
+    assert conv2.out_channels == 16
+    with pytest.raises(ConfigError, match=r"^model\.local_second_channels: "):
+        load_config("tiny", ["model.local_second_channels=0"])

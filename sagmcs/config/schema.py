@@ -186,6 +186,10 @@ class ModelConfig:
     window cell in some 3×3 kernel's reach and quarters the CNN's activations and FLOPs, the
     largest part of a learner update at scale 1 (1.84× paper-cpu's updates/s), but learned far
     less there in the same episodes (docs/results.md)."""
+    local_second_channels: int = 32
+    """Output channels of the local window CNN's second conv (ms-SDRGN): 32 = the paper's; 16
+    halves that conv and the first Linear after it, which takes a `paper-cpu` update from 28.4 to
+    19.7 GFLOP."""
     recurrent: bool = True
     """GRU memory; False = Linear+ReLU (the -GRU ablation)."""
     soft: bool = True

@@ -91,7 +91,7 @@ def validate(cfg: Config) -> None:
     m = cfg.model
     kinds = ("ms_sdrgn", "dqn", "dgn", "maac")
     _check(m.kind in kinds, "model.kind", f"must be one of {', '.join(kinds)}, got {m.kind!r}")
-    for name in ("hidden", "heads", "head_dim"):
+    for name in ("hidden", "heads", "head_dim", "local_second_channels"):
         _positive_int(m, "model", name)
     _check(m.gat_layers in (0, 1, 2), "model.gat_layers", f"must be 0, 1 or 2, got {m.gat_layers}")
     _check(m.local_first_stride in (1, 2), "model.local_first_stride",

@@ -48,7 +48,8 @@ def build_model(model_cfg: ModelConfig, env_cfg: EnvConfig) -> nn.Module:
     if kind == "ms_sdrgn":
         return GraphQNetwork(env_cfg, gat_layers=model_cfg.gat_layers,
                              recurrent=model_cfg.recurrent, local_cnn=model_cfg.multiscale,
-                             local_first_stride=model_cfg.local_first_stride, **widths)
+                             local_first_stride=model_cfg.local_first_stride,
+                             local_second_channels=model_cfg.local_second_channels, **widths)
     if kind in ("dqn", "dgn"):
         return GraphQNetwork(env_cfg, gat_layers=2 if kind == "dgn" else 0, recurrent=False,
                              local_cnn=False, global_cnn=False, fuse_encoder=True, **widths)

@@ -21,10 +21,11 @@ LOCAL_CONVS = ((16, 1), (32, 2))
 GLOBAL_CONVS = ((16, 1), (32, 2), (32, 1), (64, 2), (64, 2))
 
 
-def local_convs(first_stride: int = 1) -> tuple[tuple[int, int], ...]:
-    """LOCAL_CONVS with the first conv's stride set (``model.local_first_stride``)."""
-    (channels, _), *rest = LOCAL_CONVS
-    return ((channels, first_stride), *rest)
+def local_convs(first_stride: int = 1, second_channels: int = 32) -> tuple[tuple[int, int], ...]:
+    """LOCAL_CONVS with the first conv's stride and the second's output channels set
+    (``model.local_first_stride``, ``model.local_second_channels``)."""
+    (channels, _), (_, stride) = LOCAL_CONVS
+    return ((channels, first_stride), (second_channels, stride))
 
 
 def mlp(in_dim: int, widths: Sequence[int]) -> nn.Sequential:
@@ -161,18 +162,20 @@ class ObservationEncoder(nn.Module):
     Widths from ``hidden`` H: local FC (H, H/2), global FC H/2 (CNN) or (H, H/2) (MLP), self FC H/4,
     cell embedding H/4; H = 256 gives the paper's 256/128, 128 and 64. ``local_cnn=False`` is the
     -ms ablation (paper Table 3 and DESIGN: only the local CNN becomes an MLP); the baselines turn
-    both CNNs into MLPs and fuse. ``local_first_stride``: the local CNN's first conv stride.
+    both CNNs into MLPs and fuse. ``local_first_stride``: the local CNN's first conv stride;
+    ``local_second_channels``: its second conv's output channels.
     """
 
     def __init__(self, env_cfg: EnvConfig, hidden: int, local_cnn: bool, global_cnn: bool,
                  shared_satellite: bool = False, fuse: bool = False, battery_gated_self: bool = False,
-                 station_features: bool = False, local_first_stride: int = 1):
+                 station_features: bool = False, local_first_stride: int = 1,
+                 local_second_channels: int = 32):
         super().__init__()
         self.battery_gated_self = battery_gated_self
         self.station_features = station_features
         S, half, quarter = env_cfg.window, max(hidden // 2, 1), max(hidden // 4, 1)
-        self.local_net = GridEncoder((3, S, S), local_convs(local_first_stride) if local_cnn else (),
-                                     (hidden, half))
+        convs = local_convs(local_first_stride, local_second_channels) if local_cnn else ()
+        self.local_net = GridEncoder((3, S, S), convs, (hidden, half))
         self.global_net = SatelliteEncoder(
             env_cfg.satellite_size, GLOBAL_CONVS if global_cnn else (),
             (half,) if global_cnn else (hidden, half), shared=shared_satellite, cell_dim=quarter)

@@ -33,13 +33,15 @@ class GraphQNetwork(nn.Module):
                  gat_layers: int = 2, recurrent: bool = True, local_cnn: bool = True,
                  global_cnn: bool = True, fuse_encoder: bool = False,
                  shared_satellite: bool = False, battery_gated_self: bool = False,
-                 station_features: bool = False, local_first_stride: int = 1):
+                 station_features: bool = False, local_first_stride: int = 1,
+                 local_second_channels: int = 32):
         super().__init__()
         self.encoder = ObservationEncoder(env_cfg, hidden, local_cnn, global_cnn,
                                           shared_satellite, fuse=fuse_encoder,
                                           battery_gated_self=battery_gated_self,
                                           station_features=station_features,
-                                          local_first_stride=local_first_stride)
+                                          local_first_stride=local_first_stride,
+                                          local_second_channels=local_second_channels)
         dims = [self.encoder.out_dim]
         self.gat = nn.ModuleList()
         for _ in range(gat_layers):
