@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from sagmcs.config import PRESETS, ConfigError, config_hash, load_config, preset
+from sagmcs.config import PRESETS, ConfigError, ModelConfig, config_hash, load_config, preset
 
 
 @pytest.mark.parametrize("name", PRESETS)
@@ -217,10 +217,11 @@ def test_paper_cpu_is_the_papers_world_with_cpu_learning_settings():
 
 
 def test_local_second_channels_is_a_positive_int():
-    assert load_config("paper-cpu").model.local_second_channels == 32          # the paper's
-    cfg = load_config("tiny", ["model.local_second_channels=16"])
     import torch
     from sagmcs.models import build_model
+    from sagmcs.models.blocks import PAPER_LOCAL_SECOND_CHANNELS
+    assert ModelConfig().local_second_channels == PAPER_LOCAL_SECOND_CHANNELS == 32  # the paper's
+    cfg = load_config("tiny", ["model.local_second_channels=16"])
     conv2 = [m for m in build_model(cfg.model, cfg.env).encoder.local_net.modules()
              if isinstance(m, torch.nn.Conv2d)][1]
     assert conv2.out_channels == 16

@@ -18,10 +18,12 @@ from sagmcs.models.fused import conv_relu, exporting
 
 #: (out_channels, stride) of the k3 convs; padding 1 keeps every window S ≥ 1 valid.
 LOCAL_CONVS = ((16, 1), (32, 2))
+PAPER_LOCAL_SECOND_CHANNELS = LOCAL_CONVS[1][0]
 GLOBAL_CONVS = ((16, 1), (32, 2), (32, 1), (64, 2), (64, 2))
 
 
-def local_convs(first_stride: int = 1, second_channels: int = 32) -> tuple[tuple[int, int], ...]:
+def local_convs(first_stride: int = 1,
+                second_channels: int = PAPER_LOCAL_SECOND_CHANNELS) -> tuple[tuple[int, int], ...]:
     """LOCAL_CONVS with the first conv's stride and the second's output channels set
     (``model.local_first_stride``, ``model.local_second_channels``)."""
     (channels, _), (_, stride) = LOCAL_CONVS
@@ -169,7 +171,7 @@ class ObservationEncoder(nn.Module):
     def __init__(self, env_cfg: EnvConfig, hidden: int, local_cnn: bool, global_cnn: bool,
                  shared_satellite: bool = False, fuse: bool = False, battery_gated_self: bool = False,
                  station_features: bool = False, local_first_stride: int = 1,
-                 local_second_channels: int = 32):
+                 local_second_channels: int = PAPER_LOCAL_SECOND_CHANNELS):
         super().__init__()
         self.battery_gated_self = battery_gated_self
         self.station_features = station_features

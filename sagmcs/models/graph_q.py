@@ -17,7 +17,8 @@ from torch import Tensor, nn
 
 from sagmcs.config import EnvConfig
 from sagmcs.env.physics import NUM_ACTIONS
-from sagmcs.models.blocks import GraphAttention, ObservationEncoder, mlp
+from sagmcs.models.blocks import (PAPER_LOCAL_SECOND_CHANNELS, GraphAttention,
+                                   ObservationEncoder, mlp)
 
 
 class GraphQNetwork(nn.Module):
@@ -34,7 +35,7 @@ class GraphQNetwork(nn.Module):
                  global_cnn: bool = True, fuse_encoder: bool = False,
                  shared_satellite: bool = False, battery_gated_self: bool = False,
                  station_features: bool = False, local_first_stride: int = 1,
-                 local_second_channels: int = 32):
+                 local_second_channels: int = PAPER_LOCAL_SECOND_CHANNELS):
         super().__init__()
         self.encoder = ObservationEncoder(env_cfg, hidden, local_cnn, global_cnn,
                                           shared_satellite, fuse=fuse_encoder,

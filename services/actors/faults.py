@@ -2,9 +2,9 @@
 
 ``SAGMCS_FAULT=rollout:3`` makes each rollout actor's 3rd ``run`` call raise
 :class:`InjectedFault`, ``learner:N`` the learner's N-th ``train`` call, ``shard:N`` each replay
-shard's N-th ``stats`` call that finds steps in it, ``evaluator:N`` the evaluator's N-th ``evaluate`` call and
-``evaluator-start:1`` its constructor: a bug-type exception inside a Ray task, as opposed to a
-crash (which the tests produce by killing a process).
+shard's N-th ``stats`` call that finds steps in it, ``evaluator:N`` the evaluator's N-th
+``evaluate`` call and ``evaluator-start:1`` its constructor: a bug-type exception inside a Ray
+task, as opposed to a crash (which the tests produce by killing a process).
 The driver then stops training, writes a final checkpoint and reports the component and error.
 """
 
