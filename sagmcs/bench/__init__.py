@@ -156,8 +156,10 @@ def bench_inference(cfg: Config, num_envs: int) -> dict[str, float]:
 def bench_learner(cfg: Config, seconds: float = 3.0) -> dict[str, float]:
     """Updates/s at the preset's batch size and the GFLOP/s they achieve, fp32 and bf16,
     next to this machine's matmul peak measured in the same run, and each rate normalised to a
-    machine of REFERENCE_PEAK_GFLOPS fp32 (updates/s × 60 ÷ this run's fp32 peak; bf16's too, so
-    that its figure says what the bf16 hardware adds)."""
+    machine of REFERENCE_PEAK_GFLOPS fp32 (updates/s × 60 ÷ the fp32 peak; bf16's too, so that
+    its figure says what the bf16 hardware adds). The fp32 peak that normalises a precision's
+    rate is the mean of one measured just before its timed updates and one just after
+    (``fp32_peak_around_<precision>_gflops``): a VM whose speed wanders moves both alike."""
     import torch
     from torch.utils.flop_counter import FlopCounterMode
 
@@ -178,7 +180,9 @@ def bench_learner(cfg: Config, seconds: float = 3.0) -> dict[str, float]:
         with FlopCounterMode(display=False) as counter:
             learner.update(next(batches))
         flops = counter.get_total_flops()
+        before = matmul_peak(("fp32",))["fp32"]
         per_update = _time(lambda: learner.update(next(batches)), seconds)
+        out[f"fp32_peak_around_{name}_gflops"] = (before + matmul_peak(("fp32",))["fp32"]) / 2
         out["device"] = str(learner.device)
         if learner.device.type == "cuda":
             out["gpu"] = torch.cuda.get_device_name(learner.device)
@@ -186,9 +190,11 @@ def bench_learner(cfg: Config, seconds: float = 3.0) -> dict[str, float]:
         out[f"{name}_gflops"] = flops / per_update / 1e9
         out["gflop_per_update"] = flops / 1e9
         out["sample_ms"] = 1e3 * _time(lambda: replay.sample(cfg.learning.batch_size, rng), 0.5)
-    for name, value in matmul_peak(tuple(precisions)).items():
+    for name, value in matmul_peak(tuple(p for p in precisions if p != "fp32")).items():
         out[f"{name}_matmul_peak_gflops"] = value
+    out["fp32_matmul_peak_gflops"] = float(np.mean(
+        [out[f"fp32_peak_around_{name}_gflops"] for name in precisions]))
     for name in precisions:
         out[f"{name}_updates_per_s_normalised"] = (out[f"{name}_updates_per_s"] * REFERENCE_PEAK_GFLOPS
-                                                   / out["fp32_matmul_peak_gflops"])
+                                                   / out[f"fp32_peak_around_{name}_gflops"])
     return out

@@ -41,9 +41,27 @@ def test_learner_benchmark_reports_both_precisions_with_the_flops_of_an_update(m
         assert report[f"{name}_updates_per_s"] > 0
         assert report[f"{name}_gflops"] == pytest.approx(
             report["gflop_per_update"] * report[f"{name}_updates_per_s"])
-        assert report[f"{name}_updates_per_s_normalised"] == pytest.approx(   # to 60 GFLOP/s fp32
-            report[f"{name}_updates_per_s"] * 60.0 / report["fp32_matmul_peak_gflops"])
+        # to 60 GFLOP/s fp32, by the fp32 peak measured around this precision's timed updates
+        assert report[f"{name}_updates_per_s_normalised"] == pytest.approx(
+            report[f"{name}_updates_per_s"] * 60.0 / report[f"fp32_peak_around_{name}_gflops"])
+    assert report["fp32_matmul_peak_gflops"] == pytest.approx(
+        (report["fp32_peak_around_fp32_gflops"] + report["fp32_peak_around_bf16_gflops"]) / 2)
     assert report["gflop_per_update"] > 0.01 and report["sample_ms"] > 0
+
+
+def test_a_rate_is_normalised_by_the_peaks_measured_just_before_and_after_its_updates(
+        monkeypatch):
+    """A VM that runs at 50 GFLOP/s before the timed updates and 70 after normalises them by 60:
+    the updates/s as measured (at the reference peak) — not by a peak from another moment."""
+    import itertools
+
+    import sagmcs.bench as bench
+    peaks = itertools.cycle([50.0, 70.0])          # before, after (for bf16 too where native)
+    monkeypatch.setattr(bench, "matmul_peak",
+                        lambda precisions=("fp32",): {p: next(peaks) for p in precisions})
+    report = bench_learner(load_config("tiny", ["learning.batch_size=32"]), seconds=0.05)
+    assert report["fp32_peak_around_fp32_gflops"] == report["fp32_matmul_peak_gflops"] == 60.0
+    assert report["fp32_updates_per_s_normalised"] == pytest.approx(report["fp32_updates_per_s"])
 
 
 @pytest.mark.parametrize("seconds_per_probe_call, sizes_timed", [(1e-4, [256, 2048]), (0.01, [256])])
