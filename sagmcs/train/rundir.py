@@ -110,9 +110,10 @@ class RunDir:
 
     def check_same_run(self, cfg: Config) -> None:
         """RunDirError (one line) when ``cfg`` differs from the stored run in a field that a
-        resume cannot change."""
+        resume cannot change. The stored file is read as written by its version: a field added
+        since takes the value that version ran with (the schema default), not the preset's."""
         try:
-            stored = config_from_dict(json.loads(self.config_file.read_text()))
+            stored = config_from_dict(json.loads(self.config_file.read_text()), stored=True)
         except (ValueError, TypeError) as exc:
             raise RunDirError(f"--resume: {self.config_file} is unreadable ({exc})") from None
         old, new = _flatten(stored.to_dict()), _flatten(cfg.to_dict())
