@@ -407,8 +407,11 @@ class CompactReplay:
         }
 
     def _n_step_rewards(self, rows: np.ndarray, steps: np.ndarray, gamma: float) -> np.ndarray:
-        """(B, U) float32 Σ_{j<k} γ^j·r_{t+j}; rows t..t+k−1 of an episode are consecutive."""
+        """(B, U) float32 Σ_{j<k} γ^j·r_{t+j}; rows t..t+k−1 of an episode are consecutive.
+        Rows past a sample's k are read but never enter the sum: beyond the newest step they
+        are unwritten memory (np.empty), where a NaN times a zero weight would be NaN."""
         j = np.arange(int(steps.max()))
         idx = (rows[:, None] + j) % self.capacity                         # (B, n)
-        weight = np.where(j < steps[:, None], gamma ** j, 0.0)           # (B, n)
-        return (self._rows["rewards"][idx] * weight[..., None]).sum(1).astype(np.float32)
+        rewards = self._rows["rewards"][idx]                              # (B, n, U), a copy
+        rewards[j[None, :] >= steps[:, None]] = 0.0
+        return (rewards * (gamma ** j)[None, :, None]).sum(1).astype(np.float32)

@@ -412,6 +412,21 @@ def test_n_step_rewards_next_states_and_discounts(n_step):
         assert np.array_equal(batch["actions"][i], rec["actions"][t][e])
 
 
+def test_n_step_rewards_never_read_rows_past_the_newest_step():
+    """A ring not yet full: rows after the newest step are unwritten memory (here NaN, as
+    np.empty may hold). A transition near the episode end sums only its own k rewards, so every
+    reward of the batch is finite and equals the sum over the stored steps."""
+    cfg, episodes, rec = run_episodes("tiny", 1, 4, seed=3, hidden_dtype="float32")
+    replay = CompactReplay(cfg.env, 100, 4, hidden_dtype="float32")   # 40 of 100 rows written
+    replay._rows["rewards"][:] = np.nan
+    replay.add(episodes[0])
+    gamma, T = 0.9, cfg.env.episode_length
+    batch = replay._gather(np.arange(T), 4, gamma)
+    assert np.isfinite(batch["rewards"]).all()
+    last = T - 1                                   # k = 1: its own reward only
+    assert np.allclose(batch["rewards"][last], rec["rewards"][last][0], rtol=1e-5, atol=1e-5)
+
+
 def test_one_step_sampling_has_no_discount_and_n_step_is_checked():
     cfg, episodes, _ = run_episodes("tiny", 1, 0, seed=4)
     replay = CompactReplay(cfg.env, 100, 0)
