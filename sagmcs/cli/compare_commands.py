@@ -173,6 +173,8 @@ def cmd_export(args) -> int:
         raise UsageError(f"--out: {args.out} must end in .onnx for --format onnx" if args.format
                          == "onnx" else f"--out: {args.out} ends in .onnx; pass --format onnx "
                          "for an ONNX file, or name the policy file .pt")
+    if Path(args.out).exists() and not args.force:
+        raise UsageError(f"--out: {args.out} exists; pass --force to replace it")
     card = {}
     if args.card:
         try:
@@ -229,4 +231,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--format", choices=["torch", "onnx"], default="torch",
                    help="torch: weights-only policy file (default); onnx: the acting network "
                         "for onnxruntime, card in its metadata (the deploy extra)")
+    p.add_argument("--force", action="store_true",
+                   help="replace --out if it exists (default: refuse; a shipped policy file is "
+                        "not overwritten by a typo)")
     p.set_defaults(func=cmd_export)

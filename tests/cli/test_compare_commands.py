@@ -134,6 +134,17 @@ def test_export_refuses_an_output_its_suffix_would_misname(run_dir, tmp_path, fl
     assert list(tmp_path.iterdir()) == []
 
 
+def test_export_replaces_an_existing_file_only_with_force(run_dir, tmp_path):
+    out = tmp_path / "policy.pt"
+    out.write_bytes(b"an earlier policy")
+    proc = run("export", "--checkpoint", str(run_dir), "--out", str(out), rc=2)
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "exists; pass --force" in lines[0], proc.stderr
+    assert out.read_bytes() == b"an earlier policy"
+    run("export", "--checkpoint", str(run_dir), "--out", str(out), "--force")
+    assert torch.load(out, weights_only=True)["format"] == "sagmcs-policy-v1"
+
+
 #: Each shipped policy and what its card claims over greedy, checked on 8 other held-out worlds
 #: (small: more CFE and reward, fewer collisions; paper-cpu: more CFE and more reward, and with
 #: its action shield fewer collisions).
