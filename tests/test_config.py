@@ -221,7 +221,7 @@ def test_local_second_channels_is_a_positive_int():
     from sagmcs.models import build_model
     from sagmcs.models.blocks import PAPER_LOCAL_SECOND_CHANNELS
     assert ModelConfig().local_second_channels == PAPER_LOCAL_SECOND_CHANNELS == 32  # the paper's
-    assert load_config("paper-cpu").model.local_second_channels == 16    # measured: results.md
+    assert load_config("paper-cpu").model.local_second_channels == 32    # measured: results.md
     assert load_config("paper").model.local_second_channels == 32
     cfg = load_config("tiny", ["model.local_second_channels=16"])
     conv2 = [m for m in build_model(cfg.model, cfg.env).encoder.local_net.modules()

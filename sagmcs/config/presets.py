@@ -45,14 +45,14 @@ def _preset_overrides() -> dict[str, dict[str, dict[str, Any]]]:
             # 440 episodes, not 640: the reward-optimal policy recharges early (eq. 21 weights
             # coverage by the battery), so validation CFE peaks near episode 350 and falls after;
             # ending there, every seed's final and best policy beat greedy and the best average
-            # 0.911 held out (docs/results.md, "trained with the action shield"); 16 channels
-            # in the local CNN's second conv, not the paper's 32: 1.29–1.39× the learner's
-            # updates/s in fp32, and four seeds learned as the paper's CNN's did (finals' CFE
-            # 0.871 against 0.865 on average, paired p 0.8; every final above greedy on CFE and
-            # reward: docs/results.md, "A narrower second local conv").
+            # 0.911 held out (docs/results.md, "trained with the action shield"). The paper's 32
+            # channels in the local CNN's second conv, not 16: 16 makes the learner 1.3× faster,
+            # but two of its eight seeds stayed hovering near stations and ended below greedy,
+            # where the paper's CNN had none of eight (docs/results.md, "A narrower second
+            # local conv").
             "reward": dict(battery_potential=5.0, station_potential=200.0, shaping_discount=0.99),
             "model": dict(hidden=128, head_dim=32, shared_satellite=True, station_features=True,
-                          action_shield=True, local_second_channels=16),
+                          action_shield=True),
             "learning": dict(batch_size=64, episodes=440, lr=3e-4, alpha_lr=3e-4, gamma=0.99,
                              lr_final_fraction=0.1, reward_scale=0.1, target_update_interval=50,
                              precision="auto", explore_to_station_below=0.3),
