@@ -1,5 +1,5 @@
-"""Learning curves from run directories: evaluation CFE, episodic reward and the drained share
-against training episodes."""
+"""Learning curves from run directories: evaluation CFE, episodic reward, the drained share and
+station visits against training episodes."""
 
 from __future__ import annotations
 
@@ -9,7 +9,10 @@ from sagmcs.files import atomic_write
 from sagmcs.train.rundir import RunDir, read_jsonl
 
 PANELS = (("cfe", "CFE"), ("reward", "episodic reward"),
-          ("drained_share", "share of UAV-steps drained"))
+          ("drained_share", "share of UAV-steps drained"),
+          ("station_visits", "station visits per UAV-episode"))
+#: Panels drawn only when every run's evaluations record them (older runs lack them).
+DIAGNOSTICS = ("drained_share", "station_visits")
 #: One per run (red and green are the references'); past eight runs the colours repeat dotted.
 COLOURS = ("tab:blue", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive",
            "tab:cyan", "tab:gray")
@@ -20,7 +23,9 @@ def plot_learning_curves(run_dirs: str | Path | list[str | Path], out: str | Pat
     """PNG with evaluation metrics (mean, and ± std for a single run) against training episodes,
     one curve per run directory, the training batches behind a single run, and optional
     horizontal reference lines (e.g. random and greedy summaries keyed by name). The drained-share
-    panel appears when the evaluations record it."""
+    and station-visit panels appear when the evaluations record them (a policy stuck hovering
+    near the stations shows as visits that keep climbing while CFE stalls), four panels as a
+    2 × 2 grid."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -33,13 +38,15 @@ def plot_learning_curves(run_dirs: str | Path | list[str | Path], out: str | Pat
         if not evals:
             raise ValueError(f"plot: {RunDir(d).evaluations_file} holds no evaluations yet")
         runs.append((Path(d).name, evals, read_jsonl(RunDir(d).training_file)))
-    panels = [p for p in PANELS if p[0] != "drained_share"
-              or all("drained_share" in evals[-1] for _, evals, _ in runs)]
-    fig = Figure(figsize=(5 * len(panels), 4), dpi=110)
+    panels = [p for p in PANELS if p[0] not in DIAGNOSTICS
+              or all(p[0] in evals[-1] for _, evals, _ in runs)]
+    rows = 2 if len(panels) == 4 else 1
+    cols = len(panels) // rows
+    fig = Figure(figsize=(5 * cols, 4 * rows), dpi=110)
     FigureCanvasAgg(fig)
     single = len(runs) == 1
     for i, (metric, label) in enumerate(panels):
-        ax = fig.add_subplot(1, len(panels), i + 1)
+        ax = fig.add_subplot(rows, cols, i + 1)
         for j, (name, evals, training) in enumerate(runs):
             colour, style = COLOURS[j % len(COLOURS)], ("-", ":")[j // len(COLOURS) % 2]
             train_key = {"cfe": "train_cfe", "reward": "train_reward"}.get(metric)
