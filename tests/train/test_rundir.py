@@ -77,9 +77,9 @@ def test_resume_without_a_checkpoint_is_refused_and_leaves_the_records(tmp_path)
 
 def test_resuming_a_run_of_an_older_version_compares_with_what_that_version_ran(tmp_path):
     """A run stored before model.local_second_channels existed ran the paper's 32 channels;
-    paper-cpu now asks for 16. The resume is refused in one line naming the field, before
-    config.json is touched (it was read as paper-cpu's 16 and overwritten, and only then did
-    the checkpoint fail to load)."""
+    a resume asking for 16 (as paper-cpu did from f27571c to 3c033c9) is refused in one line
+    naming the field, before config.json is touched (it was read as the request's 16 and
+    overwritten, and only then did the checkpoint fail to load)."""
     from sagmcs.config import config_hash
     old = load_config("paper-cpu", ["model.local_second_channels=32"])
     stored = old.to_dict()
@@ -91,7 +91,7 @@ def test_resuming_a_run_of_an_older_version_compares_with_what_that_version_ran(
     (run.checkpoints / "latest.pt").write_bytes(b"not read before the check")
     with pytest.raises(RunDirError, match=r"^--resume: model\.local_second_channels is 16 but "
                                           r"the run in .* used 32$"):
-        run.prepare(load_config("paper-cpu"), resume=True)
+        run.prepare(load_config("paper-cpu", ["model.local_second_channels=16"]), resume=True)
     assert run.config_file.read_text() == text
     run.prepare(old, resume=True)           # the same run, asked for as it was: accepted
 
