@@ -70,6 +70,7 @@ def fusable(conv: nn.Conv2d, x: Tensor) -> bool:
     if exporting():     # ONNX export: the plain conv + ReLU (same values)
         return False
     return (_FUSED_OP is not None and x.device.type == "cpu" and x.dim() == 4
+            and x.dtype in (torch.float32, torch.bfloat16)              # oneDNN has no float64
             and x.shape[0] * x.shape[2] * x.shape[3] >= MIN_POSITIONS
             and conv.bias is not None and conv.groups == 1 and tuple(conv.dilation) == (1, 1)
             and conv.padding_mode == "zeros" and not isinstance(conv.padding, str))

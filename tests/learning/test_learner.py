@@ -85,6 +85,16 @@ def _replay(cfg, hidden_size, seed=1):
     return replay
 
 
+def three_updates(cfg, batch_size: int = 32):
+    """All parameters (flat) and the losses after three updates of a fresh, seeded learner."""
+    torch.manual_seed(0)
+    learner = make_learner(cfg)
+    replay = _replay(cfg, learner.model.hidden_size)
+    rng = np.random.default_rng(0)
+    losses = [learner.update(replay.sample(batch_size, rng))["loss"] for _ in range(3)]
+    return torch.cat([p.detach().flatten() for p in learner.model.parameters()]), losses
+
+
 def _learner_and_replay(name, *extra):
     cfg = load_config("tiny", VARIANTS[name][0] + ["learning.batch_size=8", *extra])
     learner = make_learner(cfg)

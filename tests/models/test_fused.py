@@ -1,17 +1,15 @@
 """The fused Conv2d+ReLU and the channels_last flatten of the grid encoders compute exactly what
 the plain layers compute: values, gradients and whole learner updates."""
 
-import numpy as np
 import pytest
 import torch
 from torch import nn
 
 from sagmcs.config import load_config
-from sagmcs.learning.learner import make_learner
 from sagmcs.models import fused
 from sagmcs.models.blocks import GridEncoder
 from sagmcs.models.fused import conv_relu, fusable
-from tests.learning.test_learner import _replay
+from tests.learning.test_learner import three_updates
 
 pytestmark = pytest.mark.skipif(fused._FUSED_OP is None, reason="this torch has no oneDNN conv")
 fused_op = fused._FUSED_OP
@@ -122,18 +120,10 @@ def test_learner_updates_are_the_same_with_and_without_the_fused_kernel(precisio
     calls = []
     monkeypatch.setattr(fused, "_FUSED_OP", lambda *a: calls.append(1) or fused_op(*a))
 
-    def three_updates():
-        torch.manual_seed(0)
-        learner = make_learner(cfg)
-        replay = _replay(cfg, learner.model.hidden_size)
-        rng = np.random.default_rng(0)
-        losses = [learner.update(replay.sample(32, rng))["loss"] for _ in range(3)]
-        return torch.cat([p.detach().flatten() for p in learner.model.parameters()]), losses
-
-    with_kernel = three_updates()
+    with_kernel = three_updates(cfg)
     assert calls                               # the kernel ran (the batch is large enough)
     monkeypatch.setattr(fused, "_FUSED_OP", None)
-    without = three_updates()
+    without = three_updates(cfg)
     torch.testing.assert_close(with_kernel[0], without[0], rtol=0, atol=1e-6)
     assert with_kernel[1] == pytest.approx(without[1], rel=1e-6)
 
