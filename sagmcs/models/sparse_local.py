@@ -67,12 +67,21 @@ def _active_positions(x: np.ndarray, Q: int, active: np.ndarray) -> np.ndarray:
     return counts
 
 
+#: Columns after a patch's cells: 1 where the position's first-conv reads above, below, left of
+#: or right of it fall outside the window (the second conv's zero padding, not a conv output).
+EDGES = 4
+#: What an edge column adds to the first conv's pre-activation at the reads it marks: ReLU
+#: then gives exactly 0 there, and a zero gradient.
+OUTSIDE = -1e30
+
+
 @numba.njit(cache=True, nogil=True)
 def _gather_patches(x: np.ndarray, Q: int, active: np.ndarray, start: np.ndarray,
                     agent: np.ndarray, position: np.ndarray, patches: np.ndarray) -> None:
     """Row k = start[q] + (its rank among q's active agents): agent[k], position[k] and the
-    patch (C, 5, 5) flattened, zero outside the window."""
+    patch (C, 5, 5) flattened (zero outside the window), then the EDGES columns."""
     N, C, S = x.shape[0], x.shape[1], x.shape[2]
+    cells = C * PATCH * PATCH
     row = start.copy()
     for n in range(N):
         for q in range(Q * Q):
@@ -88,18 +97,17 @@ def _gather_patches(x: np.ndarray, Q: int, active: np.ndarray, start: np.ndarray
                             j = left + s
                             inside = 0 <= i < S and 0 <= j < S
                             patches[k, (c * PATCH + r) * PATCH + s] = x[n, c, i, j] if inside else 0.0
+                patches[k, cells] = 1.0 if top + 1 < 0 else 0.0           # reads row 2q − 1
+                patches[k, cells + 1] = 1.0 if top + 3 > S - 1 else 0.0   # reads row 2q + 1
+                patches[k, cells + 2] = 1.0 if left + 1 < 0 else 0.0
+                patches[k, cells + 3] = 1.0 if left + 3 > S - 1 else 0.0
 
 
 @lru_cache(maxsize=None)
-def _tables(S: int, C0: int, C1: int):
-    """For window side S, C0 input and C1 first-conv channels:
-
-    - gather (C0·25, 9·C1): where each entry of the patch → first-conv-outputs matrix comes from
-      in the flattened first-conv weight (C1·C0·9 = a zero);
-    - order: the Q² second-conv positions sorted by their class, the set of their 3 × 3
-      first-conv reads that lie inside the window (reads outside are the second conv's zero
-      padding), and each class's (first position index in ``order``, last + 1, rows of w₂ kept).
-    """
+def _tables(C0: int, C1: int) -> tuple[Tensor, Tensor]:
+    """For C0 input and C1 first-conv channels: ``gather`` (C0·25, 9·C1), where each entry of
+    the patch → first-conv-outputs matrix comes from in the flattened first-conv weight
+    (C1·C0·9 = a zero), and ``edges`` (EDGES, 9·C1), the rows for the edge columns."""
     gather = np.full((C0 * PATCH * PATCH, 9 * C1), C1 * C0 * 9, np.int64)
     for o in range(C1):
         for pr in range(3):
@@ -109,16 +117,29 @@ def _tables(S: int, C0: int, C1: int):
                         for kc in range(3):
                             gather[(c * PATCH + pr + kr) * PATCH + pc + kc, (pr * 3 + pc) * C1 + o] = \
                                 ((o * C0 + c) * 3 + kr) * 3 + kc
-    Q = (S - 1) // 2 + 1
-    reads = 2 * np.arange(Q)[:, None] - 1 + np.arange(3)[None]                    # (Q, 3)
-    inside = (reads >= 0) & (reads < S)
-    keep = (inside[:, None, :, None] & inside[None, :, None, :]).reshape(Q * Q, 9)
-    patterns, cls = np.unique(keep, axis=0, return_inverse=True)
-    order = np.argsort(cls.ravel(), kind="stable")
-    bounds = np.searchsorted(cls.ravel()[order], np.arange(len(patterns) + 1))
-    rows = torch.from_numpy(np.repeat(patterns, C1, axis=1).astype(np.float32))   # (classes, 9·C1)
-    classes = [(int(bounds[i]), int(bounds[i + 1]), rows[i]) for i in range(len(patterns))]
-    return torch.from_numpy(gather), order, classes
+    edges = np.zeros((EDGES, 3, 3, C1), np.float32)
+    edges[0, 0], edges[1, 2], edges[2, :, 0], edges[3, :, 2] = OUTSIDE, OUTSIDE, OUTSIDE, OUTSIDE
+    return torch.from_numpy(gather), torch.from_numpy(edges.reshape(EDGES, 9 * C1))
+
+
+class _PatchConvs(torch.autograd.Function):
+    """y = relu(relu(patches @ w1 + b1) @ w2 + b2), keeping only what the backward needs; ReLU's
+    backward as a product with sign(output) (a third of ``threshold_backward``'s time here)."""
+
+    @staticmethod
+    def forward(ctx, patches: Tensor, w1: Tensor, b1: Tensor, w2: Tensor, b2: Tensor) -> Tensor:
+        h = torch.addmm(b1, patches, w1).clamp_(min=0)
+        y = torch.addmm(b2, h, w2).clamp_(min=0)
+        ctx.save_for_backward(patches, h, w2, y)
+        return y
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        patches, h, w2, y = ctx.saved_tensors
+        grad = grad * torch.sign(y)
+        grad_w2, grad_b2 = torch.mm(h.t(), grad), grad.sum(0)
+        grad_h = torch.mm(grad, w2.t()).mul_(torch.sign(h))
+        return None, torch.mm(patches.t(), grad_h), grad_h.sum(0), grad_w2, grad_b2
 
 
 class _PerPosition(torch.autograd.Function):
@@ -162,10 +183,10 @@ def applies(convs: nn.Sequential, x: Tensor) -> bool:
         and first.stride == (1, 1) and second.stride == (2, 2)
 
 
-def _active_patches(x: Tensor, Q: int, classes_order: np.ndarray):
+def _active_patches(x: Tensor, Q: int):
     """(agent, position, patches, rows) of the active second-conv positions of x, grouped by
-    position in ``classes_order``: the rows of its i-th position are rows[i]:rows[i + 1]; None
-    when more than MAX_ACTIVE_SHARE of them are active."""
+    position (position q's rows are rows[q]:rows[q + 1]); None when more than
+    MAX_ACTIVE_SHARE of them are active."""
     data = x.detach().float().contiguous().numpy()
     N, C0 = data.shape[:2]
     active = np.empty((N, Q * Q), np.uint8)
@@ -173,14 +194,18 @@ def _active_patches(x: Tensor, Q: int, classes_order: np.ndarray):
     K = int(counts.sum())
     if K > MAX_ACTIVE_SHARE * N * Q * Q:
         return None
-    ends = np.cumsum(counts[classes_order])
-    start = np.empty(Q * Q, np.int64)
-    start[classes_order] = ends - counts[classes_order]
+    rows = np.concatenate([[0], np.cumsum(counts)])
     agent, position = np.empty(K, np.int64), np.empty(K, np.int64)
-    patches = np.empty((K, C0 * PATCH * PATCH), np.float32)
-    _gather_patches(data, Q, active, start, agent, position, patches)
-    return (torch.from_numpy(agent), torch.from_numpy(position),
-            torch.from_numpy(patches).to(x.dtype), [0, *ends.tolist()])
+    patches = np.empty((K, C0 * PATCH * PATCH + EDGES), np.float32)
+    _gather_patches(data, Q, active, rows[:-1], agent, position, patches)
+    return torch.from_numpy(agent), torch.from_numpy(position), torch.from_numpy(patches), rows.tolist()
+
+
+def _cast(*tensors: Tensor) -> tuple[Tensor, ...]:
+    """The tensors in CPU autocast's dtype where it is on (the Functions here run outside it)."""
+    if not torch.is_autocast_enabled("cpu"):
+        return tensors
+    return tuple(t.to(torch.get_autocast_dtype("cpu")) for t in tensors)
 
 
 def first_linear(convs: nn.Sequential, linear: nn.Linear, x: Tensor) -> Tensor | None:
@@ -189,26 +214,25 @@ def first_linear(convs: nn.Sequential, linear: nn.Linear, x: Tensor) -> Tensor |
     conv1, conv2 = convs[0], convs[2]
     N, C0, S, _ = x.shape
     C1, C2, Q = conv1.out_channels, conv2.out_channels, (S - 1) // 2 + 1
-    gather, order, classes = _tables(S, C0, C1)
-    found = _active_patches(x, Q, order)
+    found = _active_patches(x, Q)
     if found is None:
         return None
     agent, position, patches, rows = found
+    gather, edges = _tables(C0, C1)
 
-    # both convs on the active patches: (K, C0·25) → (K, 9·C1) → (K, C2)
-    w1 = torch.cat([conv1.weight.flatten(), conv1.weight.new_zeros(1)])[gather]
-    y1 = torch.relu(torch.addmm(conv1.bias.repeat(9), patches, w1))
+    # both convs on the active patches: (K, C0·25 + EDGES) → (K, 9·C1) → (K, C2)
+    w1 = torch.cat([torch.cat([conv1.weight.flatten(), conv1.weight.new_zeros(1)])[gather],
+                    edges.to(conv1.weight.dtype)])
     w2 = conv2.weight.permute(2, 3, 1, 0).reshape(9 * C1, C2)
-    pieces = y1.split([rows[b] - rows[a] for a, b, _ in classes])   # split's backward is one cat
-    y2 = torch.relu(torch.cat([torch.addmm(conv2.bias, piece, w2 * keep[:, None])
-                               for piece, (_, _, keep) in zip(pieces, classes)]))
+    with torch.autocast("cpu", enabled=False):
+        y2 = _PatchConvs.apply(*_cast(patches.to(x.dtype), w1, conv1.bias.repeat(9), w2, conv2.bias))
 
     # the background every agent shares, and each active position's difference from it
     background = torch.relu(conv1.bias)[None, :, None, None].expand(1, C1, S, S)
     background = torch.relu(conv2(background))                                 # (1, C2, Q, Q)
     delta = y2 - background[0].permute(1, 2, 0).reshape(Q * Q, C2).to(y2.dtype)[position]
     weight = linear.weight.view(-1, C2, Q, Q).permute(2, 3, 1, 0).reshape(Q * Q, C2, -1)
-    segments = [(int(order[i]), rows[i], rows[i + 1]) for i in range(Q * Q) if rows[i + 1] > rows[i]]
+    segments = [(q, rows[q], rows[q + 1]) for q in range(Q * Q) if rows[q + 1] > rows[q]]
     per_agent = _PerPosition.apply(delta, weight.contiguous(), segments)       # (K, out)
     base = nn.functional.linear(background.flatten(1), linear.weight, linear.bias)
     return base.to(per_agent.dtype).expand(N, -1).contiguous().index_add(0, agent, per_agent)
