@@ -153,22 +153,47 @@ def bench_inference(cfg: Config, num_envs: int) -> dict[str, float]:
     return out
 
 
-def bench_learner(cfg: Config, seconds: float = 3.0) -> dict[str, float]:
+def bench_learner(cfg: Config, seconds: float = 3.0, local_cnn: str = "sparse") -> dict[str, float]:
     """Updates/s at the preset's batch size and the GFLOP/s they achieve, fp32 and bf16,
     next to this machine's matmul peak measured in the same run, and each rate normalised to a
     machine of REFERENCE_PEAK_GFLOPS fp32 (updates/s × 60 ÷ the fp32 peak; bf16's too, so that
     its figure says what the bf16 hardware adds). The fp32 peak that normalises a precision's
     rate is the mean of one measured just before its timed updates and one just after
-    (``fp32_peak_around_<precision>_gflops``): a VM whose speed wanders moves both alike."""
+    (``fp32_peak_around_<precision>_gflops``): a VM whose speed wanders moves both alike.
+    ``local_cnn``: "sparse" (the model's own path, :mod:`sagmcs.models.sparse_local`, where it
+    applies) or "dense" (the plain layers, to compare); the report gives the share of the local
+    CNN's positions that are active in the timed batches."""
     import torch
-    from torch.utils.flop_counter import FlopCounterMode
 
-    from sagmcs.learning.learner import learner_device, make_learner, resolve_precision
+    from sagmcs.learning.learner import learner_device, resolve_precision
+    from sagmcs.models import sparse_local
     ln = cfg.learning
     runs_as = resolve_precision(ln.precision, learner_device(ln.device))
     out: dict[str, float] = {"batch_size": ln.batch_size, "threads": torch.get_num_threads(),
-                             "precision": f"{ln.precision} → {runs_as}"}
+                             "precision": f"{ln.precision} → {runs_as}", "local_cnn": local_cnn}
     precisions = [name for name, _ in _precisions(out, learner_device(ln.device))]
+    previous, sparse_local.ENABLED = sparse_local.ENABLED, local_cnn == "sparse"
+    try:
+        _time_precisions(cfg, precisions, seconds, out)
+    finally:
+        sparse_local.ENABLED = previous
+    for name, value in matmul_peak(tuple(p for p in precisions if p != "fp32")).items():
+        out[f"{name}_matmul_peak_gflops"] = value
+    out["fp32_matmul_peak_gflops"] = float(np.mean(
+        [out[f"fp32_peak_around_{name}_gflops"] for name in precisions]))
+    for name in precisions:
+        out[f"{name}_updates_per_s_normalised"] = (out[f"{name}_updates_per_s"] * REFERENCE_PEAK_GFLOPS
+                                                   / out[f"fp32_peak_around_{name}_gflops"])
+    return out
+
+
+def _time_precisions(cfg: Config, precisions: list[str], seconds: float, out: dict[str, Any]) -> None:
+    """bench_learner's timed updates, one learner per precision, into ``out``."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from sagmcs.learning.learner import make_learner
+    from sagmcs.models import sparse_local
     for name in precisions:
         run_cfg = replace(cfg, learning=replace(cfg.learning, precision=name))
         learner = make_learner(run_cfg)
@@ -176,7 +201,8 @@ def bench_learner(cfg: Config, seconds: float = 3.0) -> dict[str, float]:
         rng = np.random.default_rng(0)
         # a new batch for every update, as in training (the allocator's behaviour differs from
         # one reused batch's: docs/benchmarks.md)
-        batches = itertools.cycle([replay.sample(cfg.learning.batch_size, rng) for _ in range(8)])
+        batches_list = [replay.sample(cfg.learning.batch_size, rng) for _ in range(8)]
+        batches = itertools.cycle(batches_list)
         with FlopCounterMode(display=False) as counter:
             learner.update(next(batches))
         flops = counter.get_total_flops()
@@ -190,11 +216,5 @@ def bench_learner(cfg: Config, seconds: float = 3.0) -> dict[str, float]:
         out[f"{name}_gflops"] = flops / per_update / 1e9
         out["gflop_per_update"] = flops / 1e9
         out["sample_ms"] = 1e3 * _time(lambda: replay.sample(cfg.learning.batch_size, rng), 0.5)
-    for name, value in matmul_peak(tuple(p for p in precisions if p != "fp32")).items():
-        out[f"{name}_matmul_peak_gflops"] = value
-    out["fp32_matmul_peak_gflops"] = float(np.mean(
-        [out[f"fp32_peak_around_{name}_gflops"] for name in precisions]))
-    for name in precisions:
-        out[f"{name}_updates_per_s_normalised"] = (out[f"{name}_updates_per_s"] * REFERENCE_PEAK_GFLOPS
-                                                   / out[f"fp32_peak_around_{name}_gflops"])
-    return out
+        local = np.concatenate([b["obs"]["local"] for b in batches_list])
+        out["local_active_share"] = sparse_local.active_share(torch.from_numpy(local).flatten(0, 1))

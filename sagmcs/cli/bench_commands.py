@@ -63,7 +63,7 @@ def cmd_bench_learner(args) -> int:
     if args.rounds != 1:
         raise UsageError("--rounds: takes turns between learner group sizes; give --learners too")
     report = {"preset": cfg.preset, "model": cfg.model.kind, **machine_info(),
-              **bench_learner(cfg, seconds=args.seconds)}
+              **bench_learner(cfg, seconds=args.seconds, local_cnn=args.local_cnn)}
     _print_report(f"learner benchmark, preset {cfg.preset}", report, args.json)
     return 0
 
@@ -163,6 +163,9 @@ def add_parsers(bench) -> None:
                            help="timed seconds per precision")
             p.add_argument("--device", choices=["auto", "cpu", "cuda"],
                            help="learning.device (default: the config's, auto)")
+            p.add_argument("--local-cnn", choices=["sparse", "dense"], default="sparse",
+                           help="the local CNN on its active positions only (the model's own "
+                                "path, default) or as dense layers, to compare")
             p.add_argument("--learners", type=int_list, metavar="N,N,…",
                            help="time a learner group of each size instead (one thread each, "
                                 "the same global batch split over them), e.g. 1,2")

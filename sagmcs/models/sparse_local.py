@@ -201,6 +201,14 @@ def _active_patches(x: Tensor, Q: int):
     return torch.from_numpy(agent), torch.from_numpy(position), torch.from_numpy(patches), rows.tolist()
 
 
+def active_share(x: Tensor) -> float:
+    """The share of second-conv output positions of windows x (N, C0, S, S) that are active."""
+    Q = (x.shape[-1] - 1) // 2 + 1
+    active = np.empty((x.shape[0], Q * Q), np.uint8)
+    return float(_active_positions(x.detach().float().contiguous().numpy(), Q, active).sum()
+                 / active.size)
+
+
 def _cast(*tensors: Tensor) -> tuple[Tensor, ...]:
     """The tensors in CPU autocast's dtype where it is on (the Functions here run outside it)."""
     if not torch.is_autocast_enabled("cpu"):

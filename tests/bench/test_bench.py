@@ -95,3 +95,16 @@ def test_machine_info_names_the_commit_and_whether_the_tree_differs_from_it():
         pytest.skip("not a git checkout")
     changed = subprocess.run(["git", "-C", str(root), "diff", "--quiet", "HEAD", "--"]).returncode
     assert machine_info()["commit"] == head + ("+changes" if changed else "")
+
+
+def test_learner_benchmark_times_the_sparse_local_cnn_or_the_dense_layers(monkeypatch):
+    """The default is the model's own sparse path; "dense" times the plain layers, which count
+    more FLOPs for the same update; either way the switch is left as it was."""
+    from sagmcs.models import sparse_local
+    cfg = load_config("tiny", ["learning.batch_size=32"])
+    sparse = bench_learner(cfg, seconds=0.05)
+    dense = bench_learner(cfg, seconds=0.05, local_cnn="dense")
+    assert sparse_local.ENABLED is True
+    assert sparse["local_cnn"] == "sparse" and dense["local_cnn"] == "dense"
+    assert 0 < sparse["local_active_share"] == dense["local_active_share"] < sparse_local.MAX_ACTIVE_SHARE
+    assert sparse["gflop_per_update"] < dense["gflop_per_update"]
