@@ -67,21 +67,13 @@ def _active_positions(x: np.ndarray, Q: int, active: np.ndarray) -> np.ndarray:
     return counts
 
 
-#: Columns after a patch's cells: 1 where the position's first-conv reads above, below, left of
-#: or right of it fall outside the window (the second conv's zero padding, not a conv output).
-EDGES = 4
-#: What an edge column adds to the first conv's pre-activation at the reads it marks: ReLU
-#: then gives exactly 0 there, and a zero gradient.
-OUTSIDE = -1e30
-
-
 @numba.njit(cache=True, nogil=True)
 def _gather_patches(x: np.ndarray, Q: int, active: np.ndarray, start: np.ndarray,
                     agent: np.ndarray, position: np.ndarray, patches: np.ndarray) -> None:
     """Row k = start[q] + (its rank among q's active agents): agent[k], position[k] and the
-    patch (C, 5, 5) flattened (zero outside the window), then the EDGES columns."""
+    patch, rows first ((row, channel, column) flattened, zero outside the window), so that the
+    3 patch rows each first-conv output row reads are contiguous columns."""
     N, C, S = x.shape[0], x.shape[1], x.shape[2]
-    cells = C * PATCH * PATCH
     row = start.copy()
     for n in range(N):
         for q in range(Q * Q):
@@ -90,56 +82,93 @@ def _gather_patches(x: np.ndarray, Q: int, active: np.ndarray, start: np.ndarray
                 row[q] += 1
                 agent[k], position[k] = n, q
                 top, left = 2 * (q // Q) - 2, 2 * (q % Q) - 2
-                for c in range(C):
-                    for r in range(PATCH):
-                        i = top + r
+                for r in range(PATCH):
+                    i = top + r
+                    for c in range(C):
                         for s in range(PATCH):
                             j = left + s
                             inside = 0 <= i < S and 0 <= j < S
-                            patches[k, (c * PATCH + r) * PATCH + s] = x[n, c, i, j] if inside else 0.0
-                patches[k, cells] = 1.0 if top + 1 < 0 else 0.0           # reads row 2q − 1
-                patches[k, cells + 1] = 1.0 if top + 3 > S - 1 else 0.0   # reads row 2q + 1
-                patches[k, cells + 2] = 1.0 if left + 1 < 0 else 0.0
-                patches[k, cells + 3] = 1.0 if left + 3 > S - 1 else 0.0
+                            patches[k, (r * C + c) * PATCH + s] = x[n, c, i, j] if inside else 0.0
 
 
 @lru_cache(maxsize=None)
-def _tables(C0: int, C1: int) -> tuple[Tensor, Tensor]:
-    """For C0 input and C1 first-conv channels: ``gather`` (C0·25, 9·C1), where each entry of
-    the patch → first-conv-outputs matrix comes from in the flattened first-conv weight
-    (C1·C0·9 = a zero), and ``edges`` (EDGES, 9·C1), the rows for the edge columns."""
-    gather = np.full((C0 * PATCH * PATCH, 9 * C1), C1 * C0 * 9, np.int64)
+def _row_gather(C0: int, C1: int) -> Tensor:
+    """(3·C0·5, 3·C1): where each entry of the matrix from 3 patch rows to one row of 3 × C1
+    first-conv outputs comes from in the flattened first-conv weight (C1·C0·9 = a zero). The
+    same matrix serves all 3 output rows of a patch."""
+    gather = np.full((3 * C0 * PATCH, 3 * C1), C1 * C0 * 9, np.int64)
     for o in range(C1):
-        for pr in range(3):
-            for pc in range(3):
-                for c in range(C0):
-                    for kr in range(3):
-                        for kc in range(3):
-                            gather[(c * PATCH + pr + kr) * PATCH + pc + kc, (pr * 3 + pc) * C1 + o] = \
-                                ((o * C0 + c) * 3 + kr) * 3 + kc
-    edges = np.zeros((EDGES, 3, 3, C1), np.float32)
-    edges[0, 0], edges[1, 2], edges[2, :, 0], edges[3, :, 2] = OUTSIDE, OUTSIDE, OUTSIDE, OUTSIDE
-    return torch.from_numpy(gather), torch.from_numpy(edges.reshape(EDGES, 9 * C1))
+        for pc in range(3):
+            for c in range(C0):
+                for kr in range(3):
+                    for kc in range(3):
+                        gather[(kr * C0 + c) * PATCH + pc + kc, pc * C1 + o] = ((o * C0 + c) * 3 + kr) * 3 + kc
+    return torch.from_numpy(gather)
 
 
 class _PatchConvs(torch.autograd.Function):
-    """y = relu(relu(patches @ w1 + b1) @ w2 + b2), keeping only what the backward needs; ReLU's
-    backward as a product with sign(output) (a third of ``threshold_backward``'s time here)."""
+    """y = relu(Σ_r relu(patches_r @ w1 + b1) · masks @ w2[r] + b2): the first conv's 3 output
+    rows of each patch (r = 0, 1, 2, from patch rows r … r + 2), zero where the second conv
+    reads its padding (``edges``), then the second conv. ReLU's backward multiplies by
+    sign(output), a third of ``threshold_backward``'s time here; the backward reuses the saved
+    activations' memory, so it runs once."""
 
     @staticmethod
-    def forward(ctx, patches: Tensor, w1: Tensor, b1: Tensor, w2: Tensor, b2: Tensor) -> Tensor:
-        h = torch.addmm(b1, patches, w1).clamp_(min=0)
-        y = torch.addmm(b2, h, w2).clamp_(min=0)
-        ctx.save_for_backward(patches, h, w2, y)
+    def forward(ctx, patches: Tensor, w1: Tensor, b1: Tensor, w2: Tensor, b2: Tensor,
+                edges: "Edges") -> Tensor:
+        width = w1.shape[0]                                    # 3 patch rows
+        step = width // 3
+        h = [torch.addmm(b1, patches[:, r * step:r * step + width], w1).clamp_(min=0)
+             for r in range(3)]
+        edges.zero(h)
+        y = torch.addmm(b2, h[0], w2[0])
+        for r in (1, 2):
+            y.addmm_(h[r], w2[r])
+        y.clamp_(min=0)
+        ctx.save_for_backward(patches, w1, w2, y, *h)
+        ctx.spent = False
         return y
 
     @staticmethod
     def backward(ctx, grad: Tensor):
-        patches, h, w2, y = ctx.saved_tensors
-        grad = grad * torch.sign(y)
-        grad_w2, grad_b2 = torch.mm(h.t(), grad), grad.sum(0)
-        grad_h = torch.mm(grad, w2.t()).mul_(torch.sign(h))
-        return None, torch.mm(patches.t(), grad_h), grad_h.sum(0), grad_w2, grad_b2
+        if ctx.spent:
+            raise RuntimeError("sparse_local: the local CNN's backward runs once (retain_graph "
+                               "is not supported on this path)")
+        ctx.spent = True
+        patches, w1, w2, y, *h = ctx.saved_tensors
+        width = w1.shape[0]
+        step = width // 3
+        with torch.autocast("cpu", enabled=False):         # a backward called under autocast
+            grad = grad.to(y.dtype) * torch.sign(y)
+            grad_w2 = torch.stack([torch.mm(h[r].t(), grad) for r in range(3)])
+            grad_w1, grad_b1 = torch.zeros_like(w1), h[0].new_zeros(h[0].shape[1])
+            for r in range(3):
+                grad_h = torch.mm(grad, w2[r].t()).mul_(h[r].sign_())
+                grad_w1.addmm_(patches[:, r * step:r * step + width].t(), grad_h)
+                grad_b1 += grad_h.sum(0)
+        return None, grad_w1, grad_b1, grad_w2, grad.sum(0), None
+
+
+class Edges:
+    """Where the second conv reads its zero padding, not first-conv outputs: first-conv row 0
+    (or 2) of the positions in the top (or bottom) row, column 0 (or 2) of those in the left (or
+    right) column. Rows are grouped by position, so each of the first two is one row range."""
+
+    def __init__(self, S: int, Q: int, C1: int, rows: list[int], position: Tensor):
+        self.C1 = C1
+        self.top = (rows[0], rows[Q])
+        self.bottom = (rows[Q * (Q - 1)], rows[Q * Q]) if 2 * Q - 1 > S - 1 else (0, 0)
+        column = position % Q
+        self.left = (column != 0)[:, None]
+        self.right = (column != Q - 1)[:, None] if 2 * Q - 1 > S - 1 else None
+
+    def zero(self, h: list[Tensor]) -> None:
+        h[0][self.top[0]:self.top[1]] = 0
+        h[2][self.bottom[0]:self.bottom[1]] = 0
+        for part in h:
+            part[:, :self.C1].mul_(self.left.to(part.dtype))
+            if self.right is not None:
+                part[:, 2 * self.C1:].mul_(self.right.to(part.dtype))
 
 
 class _PerPosition(torch.autograd.Function):
@@ -196,7 +225,7 @@ def _active_patches(x: Tensor, Q: int):
         return None
     rows = np.concatenate([[0], np.cumsum(counts)])
     agent, position = np.empty(K, np.int64), np.empty(K, np.int64)
-    patches = np.empty((K, C0 * PATCH * PATCH + EDGES), np.float32)
+    patches = np.empty((K, PATCH * C0 * PATCH), np.float32)
     _gather_patches(data, Q, active, rows[:-1], agent, position, patches)
     return torch.from_numpy(agent), torch.from_numpy(position), torch.from_numpy(patches), rows.tolist()
 
@@ -226,14 +255,14 @@ def first_linear(convs: nn.Sequential, linear: nn.Linear, x: Tensor) -> Tensor |
     if found is None:
         return None
     agent, position, patches, rows = found
-    gather, edges = _tables(C0, C1)
 
-    # both convs on the active patches: (K, C0·25 + EDGES) → (K, 9·C1) → (K, C2)
-    w1 = torch.cat([torch.cat([conv1.weight.flatten(), conv1.weight.new_zeros(1)])[gather],
-                    edges.to(conv1.weight.dtype)])
-    w2 = conv2.weight.permute(2, 3, 1, 0).reshape(9 * C1, C2)
+    # both convs on the active patches: (K, 5·C0·5) → 3 × (K, 3·C1) → (K, C2)
+    w1 = torch.cat([conv1.weight.flatten(), conv1.weight.new_zeros(1)])[_row_gather(C0, C1)]
+    w2 = conv2.weight.permute(2, 3, 1, 0).reshape(3, 3 * C1, C2)
+    edges = Edges(S, Q, C1, rows, position)
+    operands = _cast(patches.to(x.dtype), w1, conv1.bias.repeat(3), w2, conv2.bias)
     with torch.autocast("cpu", enabled=False):
-        y2 = _PatchConvs.apply(*_cast(patches.to(x.dtype), w1, conv1.bias.repeat(9), w2, conv2.bias))
+        y2 = _PatchConvs.apply(*operands, edges)
 
     # the background every agent shares, and each active position's difference from it
     background = torch.relu(conv1.bias)[None, :, None, None].expand(1, C1, S, S)

@@ -153,3 +153,14 @@ def test_learner_updates_are_the_same_with_the_sparse_local_cnn(monkeypatch, spa
     assert sparse_runs and all(sparse_runs)
     torch.testing.assert_close(sparse[0], dense[0], rtol=0, atol=1e-5)
     assert sparse[1] == pytest.approx(dense[1], rel=1e-5)
+
+
+def test_a_second_backward_through_the_same_graph_is_refused():
+    """The backward reuses the saved activations' memory: retain_graph would give wrong
+    gradients the second time, so it raises instead."""
+    encoder = _encoder(27)
+    x = _windows("paper-cpu", envs=2)
+    y = encoder(x).sum()
+    y.backward(retain_graph=True)
+    with pytest.raises(RuntimeError, match="backward runs once"):
+        y.backward()
