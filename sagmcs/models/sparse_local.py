@@ -11,11 +11,12 @@ the zero padding at the window's edge differs from ReLU(b₁)). So the first Lin
 
 where a second-conv output position q is *active* when its 5 × 5 input patch has a non-zero cell
 (about 18 % of the 14 × 14 positions at the paper's scale). Only those are computed: each
-patch's first conv (its 3 × 3 outputs) is one GEMM row, the second conv another, and the Linear
-a GEMM per position q over its active agents. The same function as the dense layers (to float
-rounding; tests/models/test_sparse_local.py), with about a quarter of their FLOPs
-(docs/benchmarks.md). Gradients flow to every parameter through ordinary autograd ops, except
-the per-position Linear, whose backward is written out (:class:`_PerPosition`).
+patch's first conv is three GEMM rows (one per output row, :class:`_PatchConvs`), the second
+conv one, and the Linear a GEMM per position q over its active agents (:class:`_PerPosition`).
+The same function as the dense layers (to float rounding; tests/models/test_sparse_local.py),
+with about a fifth of their FLOPs; `paper-cpu`'s learner makes about 1.6× the updates/s
+(docs/benchmarks.md). The two Functions have their backward written out; the weights' layout
+changes are ordinary autograd ops, so every parameter gets its gradient.
 """
 
 from __future__ import annotations
