@@ -161,8 +161,8 @@ def bench_learner(cfg: Config, seconds: float = 3.0, local_cnn: str = "sparse") 
     rate is the mean of one measured just before its timed updates and one just after
     (``fp32_peak_around_<precision>_gflops``): a VM whose speed wanders moves both alike.
     ``local_cnn``: "sparse" (the model's own path, :mod:`sagmcs.models.sparse_local`, where it
-    applies) or "dense" (the plain layers, to compare); the report gives the share of the local
-    CNN's positions that are active in the timed batches."""
+    applies) or "dense" (the plain layers, to compare); the report says which ran and the share
+    of the local CNN's positions that are active in the timed batches."""
     import torch
 
     from sagmcs.learning.learner import learner_device, resolve_precision
@@ -173,10 +173,13 @@ def bench_learner(cfg: Config, seconds: float = 3.0, local_cnn: str = "sparse") 
                              "precision": f"{ln.precision} → {runs_as}", "local_cnn": local_cnn}
     precisions = [name for name, _ in _precisions(out, learner_device(ln.device))]
     previous, sparse_local.ENABLED = sparse_local.ENABLED, local_cnn == "sparse"
+    calls = sparse_local.computed
     try:
         _time_precisions(cfg, precisions, seconds, out)
     finally:
         sparse_local.ENABLED = previous
+    if local_cnn == "sparse" and sparse_local.computed == calls:
+        out["local_cnn"] = "dense (the sparse path does not apply to this model or device)"
     for name, value in matmul_peak(tuple(p for p in precisions if p != "fp32")).items():
         out[f"{name}_matmul_peak_gflops"] = value
     out["fp32_matmul_peak_gflops"] = float(np.mean(

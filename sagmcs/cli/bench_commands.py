@@ -59,6 +59,8 @@ def cmd_bench_learner(args) -> int:
         args.set = (args.set or []) + [f"learning.device={args.device}"]
     cfg = config_from_args(args)
     if args.learners:
+        if args.local_cnn != "sparse":
+            raise UsageError("--local-cnn: the dense comparison times one learner; drop --learners")
         return _bench_learner_group(cfg, args)
     if args.rounds != 1:
         raise UsageError("--rounds: takes turns between learner group sizes; give --learners too")

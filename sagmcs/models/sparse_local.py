@@ -14,7 +14,7 @@ where a second-conv output position q is *active* when its 5 × 5 input patch ha
 patch's first conv is three GEMM rows (one per output row, :class:`_PatchConvs`), the second
 conv one, and the Linear a GEMM per position q over its active agents (:class:`_PerPosition`).
 The same function as the dense layers (to float rounding; tests/models/test_sparse_local.py),
-with about a fifth of their FLOPs; `paper-cpu`'s learner makes about 1.6× the updates/s
+with about a quarter of their FLOPs at the paper's sparsity; `paper-cpu`'s learner makes about 1.6× the updates/s
 (docs/benchmarks.md). The two Functions have their backward written out; the weights' layout
 changes are ordinary autograd ops, so every parameter gets its gradient.
 """
@@ -27,10 +27,13 @@ import numba
 import numpy as np
 import torch
 from torch import Tensor, nn
+from torch.autograd.function import once_differentiable
 
 #: Whether the local CNN takes this path where it applies (False: always the dense layers, e.g.
 #: to compare the two).
 ENABLED = True
+#: How many times :func:`first_linear` computed (did not fall back): the bench reports it.
+computed = 0
 #: Above this share of active positions the dense layers are used instead (a dense window:
 #: the patch GEMMs then do more work than the convs).
 MAX_ACTIVE_SHARE = 0.5
@@ -131,6 +134,7 @@ class _PatchConvs(torch.autograd.Function):
         return y
 
     @staticmethod
+    @once_differentiable
     def backward(ctx, grad: Tensor):
         if ctx.spent:
             raise RuntimeError("sparse_local: the local CNN's backward runs once (retain_graph "
@@ -187,6 +191,7 @@ class _PerPosition(torch.autograd.Function):
         return out
 
     @staticmethod
+    @once_differentiable
     def backward(ctx, grad: Tensor):
         delta, w = ctx.saved_tensors
         grad = grad.to(delta.dtype).contiguous()
@@ -213,11 +218,17 @@ def applies(convs: nn.Sequential, x: Tensor) -> bool:
         and first.stride == (1, 1) and second.stride == (2, 2)
 
 
+def _numpy(x: Tensor) -> np.ndarray:
+    """x as a contiguous numpy array in its own precision (float64 stays float64)."""
+    x = x.detach()
+    return (x if x.dtype in (torch.float32, torch.float64) else x.float()).contiguous().numpy()
+
+
 def _active_patches(x: Tensor, Q: int):
     """(agent, position, patches, rows) of the active second-conv positions of x, grouped by
     position (position q's rows are rows[q]:rows[q + 1]); None when more than
     MAX_ACTIVE_SHARE of them are active."""
-    data = x.detach().float().contiguous().numpy()
+    data = _numpy(x)
     N, C0 = data.shape[:2]
     active = np.empty((N, Q * Q), np.uint8)
     counts = _active_positions(data, Q, active)
@@ -226,7 +237,7 @@ def _active_patches(x: Tensor, Q: int):
         return None
     rows = np.concatenate([[0], np.cumsum(counts)])
     agent, position = np.empty(K, np.int64), np.empty(K, np.int64)
-    patches = np.empty((K, PATCH * C0 * PATCH), np.float32)
+    patches = np.empty((K, PATCH * C0 * PATCH), data.dtype)
     _gather_patches(data, Q, active, rows[:-1], agent, position, patches)
     return torch.from_numpy(agent), torch.from_numpy(position), torch.from_numpy(patches), rows.tolist()
 
@@ -235,7 +246,7 @@ def active_share(x: Tensor) -> float:
     """The share of second-conv output positions of windows x (N, C0, S, S) that are active."""
     Q = (x.shape[-1] - 1) // 2 + 1
     active = np.empty((x.shape[0], Q * Q), np.uint8)
-    return float(_active_positions(x.detach().float().contiguous().numpy(), Q, active).sum()
+    return float(_active_positions(_numpy(x), Q, active).sum()
                  / active.size)
 
 
@@ -248,7 +259,8 @@ def _cast(*tensors: Tensor) -> tuple[Tensor, ...]:
 
 def first_linear(convs: nn.Sequential, linear: nn.Linear, x: Tensor) -> Tensor | None:
     """``linear(relu(conv₂(relu(conv₁(x)))).flatten(1))`` of x (N, C0, S, S) computed on the
-    active positions only; None when more than MAX_ACTIVE_SHARE of them are active."""
+    active positions only; None when more than MAX_ACTIVE_SHARE of the batch's positions are
+    active."""
     conv1, conv2 = convs[0], convs[2]
     N, C0, S, _ = x.shape
     C1, C2, Q = conv1.out_channels, conv2.out_channels, (S - 1) // 2 + 1
@@ -256,6 +268,8 @@ def first_linear(convs: nn.Sequential, linear: nn.Linear, x: Tensor) -> Tensor |
     if found is None:
         return None
     agent, position, patches, rows = found
+    global computed
+    computed += 1
 
     # both convs on the active patches: (K, 5·C0·5) → 3 × (K, 3·C1) → (K, C2)
     w1 = torch.cat([conv1.weight.flatten(), conv1.weight.new_zeros(1)])[_row_gather(C0, C1)]
@@ -273,4 +287,6 @@ def first_linear(convs: nn.Sequential, linear: nn.Linear, x: Tensor) -> Tensor |
     segments = [(q, rows[q], rows[q + 1]) for q in range(Q * Q) if rows[q + 1] > rows[q]]
     per_agent = _PerPosition.apply(delta, weight.contiguous(), segments)       # (K, out)
     base = nn.functional.linear(background.flatten(1), linear.weight, linear.bias)
-    return base.to(per_agent.dtype).expand(N, -1).contiguous().index_add(0, agent, per_agent)
+    total = torch.promote_types(per_agent.dtype, torch.float32)        # bf16 sums in float32
+    out = base.to(total).expand(N, -1).contiguous().index_add(0, agent, per_agent.to(total))
+    return out.to(per_agent.dtype)

@@ -101,6 +101,9 @@ class TrainingLoop:
         self.counters = counters or Counters()
         self.history = run.read_evaluations()
         self.counters.evaluations = len(self.history)
+        # the CFE of the evaluation whose weights best.pt holds (None: no best.pt yet)
+        self.best_saved = (max(h["cfe"]["mean"] for h in self.history)
+                           if self.history and (run.checkpoints / "best.pt").exists() else None)
         self.checkpoint_every_s = float(cfg.learning.checkpoint_interval_s)
         self.on_progress = on_progress
         self.started = self.last_save = time.monotonic()
@@ -163,10 +166,12 @@ class TrainingLoop:
         return True
 
     def record_evaluation(self, summary: dict[str, Any], weights_version: int,
-                          save_best: Callable[[dict[str, Any]], None]) -> dict[str, Any]:
+                          save_best: Callable[[dict[str, Any]], bool | None]) -> dict[str, Any]:
         """Appends the evaluation of the weights of ``weights_version`` (``summary`` as
-        :func:`sagmcs.env.metrics.summarize` gives it) and calls ``save_best(record)`` when it is
-        the best CFE so far."""
+        :func:`sagmcs.env.metrics.summarize` gives it) and calls ``save_best(record)`` when its
+        CFE is at least that of the weights best.pt holds. ``save_best`` returns False when it
+        could not write (a distributed run's evaluator died meanwhile): the next evaluation then
+        tries again, so a run never stays without best.pt because one save failed."""
         version = int(weights_version)
         c = self.counters
         record = {"step": c.env_steps, "episode": c.episodes, "updates": version,
@@ -176,8 +181,9 @@ class TrainingLoop:
         self.history.append(record)
         if self.tensorboard is not None:
             self.tensorboard.evaluation(record)
-        if record["cfe"]["mean"] >= max(h["cfe"]["mean"] for h in self.history):
-            save_best(record)
+        cfe = record["cfe"]["mean"]
+        if (self.best_saved is None or cfe >= self.best_saved) and save_best(record) is not False:
+            self.best_saved = cfe
         if self.on_progress is not None:
             self.on_progress({"episode": c.episodes, "env_steps": c.env_steps,
                               "updates": c.updates, "evaluation": record})

@@ -245,14 +245,16 @@ class Driver:
         self.counters.weights_version = max(self.counters.weights_version,
                                             written["weights_version"])
 
-    def save_best(self, record: dict[str, Any]) -> None:
-        """best.pt: exactly the weights this evaluation saw, as a weights-only policy."""
+    def save_best(self, record: dict[str, Any]) -> bool:
+        """best.pt: exactly the weights this evaluation saw, as a weights-only policy; False
+        when the evaluator died or was re-created meanwhile (the next evaluation tries again)."""
         card = {"counters": dict(vars(self.counters)), "evaluation": record}
         try:
             ray.get(self.service.evaluator.handle.save_policy.remote(
                 str(self.rundir.checkpoints / "best.pt"), card), timeout=CALL_TIMEOUT_S)
         except (*ACTOR_ERRORS, ray.exceptions.RayTaskError, ray.exceptions.GetTimeoutError):
-            pass          # the evaluator died or was re-created: the next best one writes it
+            return False
+        return True
 
     # ------------------------------------------------------------------ the end
     def finish(self, interrupted: bool) -> DistributedResult:

@@ -108,3 +108,10 @@ def test_learner_benchmark_times_the_sparse_local_cnn_or_the_dense_layers(monkey
     assert sparse["local_cnn"] == "sparse" and dense["local_cnn"] == "dense"
     assert 0 < sparse["local_active_share"] == dense["local_active_share"] < sparse_local.MAX_ACTIVE_SHARE
     assert sparse["gflop_per_update"] < dense["gflop_per_update"]
+
+
+def test_learner_benchmark_says_when_the_sparse_path_does_not_apply():
+    """A strided first local conv takes the dense layers: the report says so."""
+    cfg = load_config("tiny", ["learning.batch_size=32", "model.local_first_stride=2"])
+    report = bench_learner(cfg, seconds=0.05)
+    assert report["local_cnn"].startswith("dense (the sparse path does not apply")

@@ -6,7 +6,7 @@ import torch
 from torch import nn
 
 from sagmcs.config import load_config
-from sagmcs.models import fused
+from sagmcs.models import fused, sparse_local
 from sagmcs.models.blocks import GridEncoder
 from sagmcs.models.fused import conv_relu, fusable
 from tests.learning.test_learner import three_updates
@@ -117,6 +117,7 @@ def test_grid_encoder_flattens_channels_last_like_the_reference_nchw_flatten():
 def test_learner_updates_are_the_same_with_and_without_the_fused_kernel(precision, monkeypatch):
     monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: True)   # emulated is fine
     cfg = load_config("tiny", ["learning.batch_size=32", f"learning.precision={precision}"])
+    monkeypatch.setattr(sparse_local, "ENABLED", False)    # the local CNN's convs take the kernel too
     calls = []
     monkeypatch.setattr(fused, "_FUSED_OP", lambda *a: calls.append(1) or fused_op(*a))
 

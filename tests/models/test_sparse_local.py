@@ -79,7 +79,7 @@ def test_real_paper_world_windows_give_the_dense_values_and_gradients(monkeypatc
 @pytest.mark.parametrize("side", [20, 27])
 @pytest.mark.parametrize("second_channels", [16, 32])
 def test_windows_reaching_every_edge_give_the_dense_values_and_gradients(side, second_channels,
-                                                                         monkeypatch):
+                                                                         monkeypatch, sparse_runs):
     rng = np.random.default_rng(side)
     x = torch.zeros(64, 3, side, side)
     for n in range(64):                                   # a few cells each, edges and corners too
@@ -88,15 +88,15 @@ def test_windows_reaching_every_edge_give_the_dense_values_and_gradients(side, s
             x[n, rng.integers(3), i, j] = float(rng.uniform(0.2, 2.0))
     x[0, :, 0, 0] = x[1, :, -1, -1] = x[2, 1, 0, :] = x[3, 2, :, -1] = 1.0
     x[4] = 0.0                                            # one window with nothing in it
-    encoder = _encoder(side, second_channels=second_channels)
-    assert sparse_local.first_linear(encoder.convs, encoder.fcs[0], x) is not None
-    _assert_same(encoder, x, monkeypatch)
+    _assert_same(_encoder(side, second_channels=second_channels), x, monkeypatch)
+    assert sparse_runs and all(sparse_runs)
 
 
-def test_no_active_position_leaves_the_background_for_every_agent(monkeypatch):
+def test_no_active_position_leaves_the_background_for_every_agent(monkeypatch, sparse_runs):
     encoder = _encoder(27)
     x = torch.zeros(40, 3, 27, 27)
     _assert_same(encoder, x, monkeypatch)
+    assert sparse_runs and all(sparse_runs)
     out = sparse_local.first_linear(encoder.convs, encoder.fcs[0], x)
     assert out is not None and torch.equal(out, out[:1].expand_as(out))
 
@@ -116,14 +116,60 @@ def test_convs_it_does_not_compute_take_the_dense_layers():
     assert not sparse_local.applies(_encoder(27).convs, x.requires_grad_(True))
 
 
-def test_under_bf16_autocast_it_stays_close_to_the_dense_layers(monkeypatch):
+def test_under_bf16_autocast_it_stays_close_to_the_dense_layers(monkeypatch, sparse_runs):
+    """Values of the encoder; gradients of the first Linear's output for a fixed upstream
+    gradient (behind the later ReLUs one output crossing 0 in either precision moves a bias
+    gradient by a whole upstream weight), both against float32 and as close as bf16 allows."""
     encoder = _encoder(27)
     x = _windows("paper-cpu", envs=2)
     with torch.autocast("cpu", dtype=torch.bfloat16):
         dense, _ = _values_and_grads(encoder, x, False, monkeypatch)
         sparse, _ = _values_and_grads(encoder, x, True, monkeypatch)
+    assert sparse_runs and all(sparse_runs)
     assert sparse.dtype == dense.dtype == torch.bfloat16
     torch.testing.assert_close(sparse.float(), dense.float(), rtol=3e-2, atol=3e-2)
+
+    upstream = torch.randn(x.shape[0], encoder.fcs[0].out_features,
+                           generator=torch.Generator().manual_seed(0))
+
+    def grads(bf16: bool) -> dict[str, torch.Tensor]:
+        encoder.zero_grad()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            out = sparse_local.first_linear(encoder.convs, encoder.fcs[0], x)
+            (out.float() * upstream).sum().backward()
+        return {name: p.grad.clone() for name, p in encoder.named_parameters() if p.grad is not None}
+    want, got = grads(False), grads(True)
+    assert set(got) == set(want) and len(want) == 6        # both convs and the first Linear
+    for name, grad in want.items():
+        scale = grad.abs().max()
+        torch.testing.assert_close(got[name] / scale, grad / scale, rtol=0, atol=5e-2,
+                                   msg=lambda m: f"{name}: {m}")
+
+
+def test_other_channel_counts_give_the_dense_values_and_gradients(monkeypatch, sparse_runs):
+    torch.manual_seed(1)
+    encoder = GridEncoder((4, 15, 15), ((5, 1), (7, 2)), (9,))
+    x = torch.zeros(128, 4, 15, 15)
+    x[::3, 3, 7, 7] = 1.0
+    x[1::4, 0, 0, 14] = 0.5
+    x[2::5, 2, 14, :3] = 2.0
+    _assert_same(encoder, x, monkeypatch)
+    assert sparse_runs and all(sparse_runs)
+
+
+def test_float64_inputs_keep_their_precision(monkeypatch, sparse_runs):
+    """Values that float32 cannot hold (1 + 1e-12, 1e-50) are computed as given."""
+    encoder = _encoder(27).double()
+    x = torch.zeros(40, 3, 27, 27, dtype=torch.float64)
+    x[:, 1, 13, 13] = 1 + 1e-12
+    x[::2, 0, 3, 20] = 1e-50                             # active, though float32 rounds it to 0
+    monkeypatch.setattr(sparse_local, "ENABLED", False)
+    dense = encoder(x)
+    monkeypatch.setattr(sparse_local, "ENABLED", True)
+    sparse = encoder(x)
+    assert sparse_runs == [True]
+    torch.testing.assert_close(sparse, dense, rtol=1e-13, atol=1e-15)
+    assert sparse_local.active_share(x) > sparse_local.active_share(x.float())
 
 
 def test_the_paper_cpu_model_gives_the_same_q_values(monkeypatch, sparse_runs):
