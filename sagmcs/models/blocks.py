@@ -15,7 +15,7 @@ from torch import Tensor, nn
 
 from sagmcs.config import EnvConfig
 from sagmcs.models import sparse_local
-from sagmcs.models.fused import MIN_POSITIONS, conv_relu, exporting
+from sagmcs.models.fused import conv_relu, exporting
 
 #: (out_channels, stride) of the k3 convs; padding 1 keeps every window S ≥ 1 valid.
 LOCAL_CONVS = ((16, 1), (32, 2))
@@ -74,8 +74,7 @@ class GridEncoder(nn.Module):
     def forward(self, grid: Tensor) -> Tensor:
         if not len(self.convs):
             return self.fcs(grid.flatten(1))
-        if (sparse_local.ENABLED and sparse_local.applies(self.convs, grid) and not exporting()
-                and grid.shape[0] * grid.shape[2] * grid.shape[3] >= MIN_POSITIONS):
+        if sparse_local.applies(self.convs, grid):
             first = sparse_local.first_linear(self.convs, self.fcs[0], grid)
             if first is not None:
                 return self.fcs[1:](first)

@@ -29,6 +29,8 @@ import torch
 from torch import Tensor, nn
 from torch.autograd.function import once_differentiable
 
+from sagmcs.models.fused import MIN_POSITIONS, exporting
+
 #: Whether the local CNN takes this path where it applies (False: always the dense layers, e.g.
 #: to compare the two).
 ENABLED = True
@@ -207,9 +209,12 @@ class _PerPosition(torch.autograd.Function):
 
 
 def applies(convs: nn.Sequential, x: Tensor) -> bool:
-    """Whether the local CNN ``convs`` (Conv, ReLU, Conv, ReLU) has the shape this module
-    computes (k3, padding 1, strides 1 then 2, biases) and ``x`` is a CPU batch of data."""
-    if len(convs) != 4 or x.device.type != "cpu" or x.dim() != 4 or x.requires_grad:
+    """Whether this path is on (``ENABLED``, not inside an ONNX export), the local CNN ``convs``
+    (Conv, ReLU, Conv, ReLU) has the shape this module computes (k3, padding 1, strides 1 then
+    2, biases) and ``x`` is a CPU batch of data with at least ``fused.MIN_POSITIONS`` positions
+    (below that the dense layers are as fast)."""
+    if (not ENABLED or exporting() or len(convs) != 4 or x.device.type != "cpu" or x.dim() != 4
+            or x.requires_grad or x.shape[0] * x.shape[2] * x.shape[3] < MIN_POSITIONS):
         return False
     first, second = convs[0], convs[2]
     return all(isinstance(c, nn.Conv2d) and c.kernel_size == (3, 3) and c.padding == (1, 1)

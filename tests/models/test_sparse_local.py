@@ -114,6 +114,16 @@ def test_convs_it_does_not_compute_take_the_dense_layers():
     assert not sparse_local.applies(GridEncoder((3, 27, 27), local_convs(first_stride=2), (8,)).convs, x)
     assert not sparse_local.applies(GridEncoder((3, 27, 27), ((8, 1), (8, 2), (8, 1)), (8,)).convs, x)
     assert not sparse_local.applies(_encoder(27).convs, x.requires_grad_(True))
+    assert not sparse_local.applies(_encoder(27).convs, x[:16])          # too few positions
+
+
+def test_it_is_off_when_disabled_or_exporting(monkeypatch):
+    x = torch.zeros(64, 3, 27, 27)
+    monkeypatch.setattr(sparse_local, "ENABLED", False)
+    assert not sparse_local.applies(_encoder(27).convs, x)
+    monkeypatch.setattr(sparse_local, "ENABLED", True)
+    monkeypatch.setattr(sparse_local, "exporting", lambda: True)
+    assert not sparse_local.applies(_encoder(27).convs, x)
 
 
 def test_under_bf16_autocast_it_stays_close_to_the_dense_layers(monkeypatch, sparse_runs):
