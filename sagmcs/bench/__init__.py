@@ -110,13 +110,21 @@ def matmul_peak(precisions: tuple[str, ...] = ("fp32", "bf16"), size: int = 2048
     return out
 
 
-def _sample_batch_source(cfg: Config, hidden_size: int, episodes: int = 4):
-    """A replay filled with a few random-policy episodes of ``cfg``."""
+def _sample_batch_source(cfg: Config, hidden_size: int, episodes: int = 4,
+                         policy: tuple[dict[str, Any], float] | None = None):
+    """A replay filled with a few episodes of ``cfg`` flown by a random policy, or by ``policy``
+    ((weights, α) of a checkpoint, flown as evaluations fly it: ε = 0)."""
     from sagmcs.policies import RandomPolicy
     from sagmcs.replay import CompactReplay
     from sagmcs.rollout import play_episodes
+    from sagmcs.train.builder import Builder
     env = SagMcsEnv(cfg.env, cfg.reward, num_envs=episodes, seed=0)
-    played, _ = play_episodes(env, RandomPolicy(env, seed=0), None, hidden_size)
+    if policy is None:
+        pilot = RandomPolicy(env, seed=0)
+    else:
+        pilot = Builder(cfg).make_actor(0, mode="eval")
+        pilot.load_weights(policy[0], version=0, alpha=policy[1])
+    played, _ = play_episodes(env, pilot, None, hidden_size)
     replay = CompactReplay(cfg.env, episodes * cfg.env.episode_length, hidden_size, seed=0)
     for episode in played:
         replay.add(episode)
@@ -153,7 +161,8 @@ def bench_inference(cfg: Config, num_envs: int) -> dict[str, float]:
     return out
 
 
-def bench_learner(cfg: Config, seconds: float = 3.0, local_cnn: str = "sparse") -> dict[str, float]:
+def bench_learner(cfg: Config, seconds: float = 3.0, local_cnn: str = "sparse",
+                  policy_from: str | None = None) -> dict[str, float]:
     """Updates/s at the preset's batch size and the GFLOP/s they achieve, fp32 and bf16,
     next to this machine's matmul peak measured in the same run, and each rate normalised to a
     machine of REFERENCE_PEAK_GFLOPS fp32 (updates/s × 60 ÷ the fp32 peak; bf16's too, so that
@@ -162,7 +171,9 @@ def bench_learner(cfg: Config, seconds: float = 3.0, local_cnn: str = "sparse") 
     (``fp32_peak_around_<precision>_gflops``): a VM whose speed wanders moves both alike.
     ``local_cnn``: "sparse" (the model's own path, :mod:`sagmcs.models.sparse_local`, where it
     applies) or "dense" (the plain layers, to compare); the report says which ran and the share
-    of the local CNN's positions that are active in the timed batches."""
+    of the local CNN's positions that are active in the timed batches. The batches come from
+    random-policy episodes, or from episodes flown by the policy of checkpoint ``policy_from``
+    (a trained policy's windows hold other shares of active positions)."""
     import torch
 
     from sagmcs.learning.learner import learner_device, resolve_precision
@@ -171,11 +182,19 @@ def bench_learner(cfg: Config, seconds: float = 3.0, local_cnn: str = "sparse") 
     runs_as = resolve_precision(ln.precision, learner_device(ln.device))
     out: dict[str, float] = {"batch_size": ln.batch_size, "threads": torch.get_num_threads(),
                              "precision": f"{ln.precision} → {runs_as}", "local_cnn": local_cnn}
+    policy = None
+    if policy_from is not None:
+        from sagmcs.train.checkpoint import load_checkpoint, policy_state
+        _, payload = load_checkpoint(policy_from, expect=cfg)
+        policy = (policy_state(payload), float(payload["learner"].get("alpha", 0.1)))
+        out["batches_from"] = str(policy_from)
+    else:
+        out["batches_from"] = "random policy"
     precisions = [name for name, _ in _precisions(out, learner_device(ln.device))]
     previous, sparse_local.ENABLED = sparse_local.ENABLED, local_cnn == "sparse"
     calls = sparse_local.computed
     try:
-        _time_precisions(cfg, precisions, seconds, out)
+        _time_precisions(cfg, precisions, seconds, out, policy)
     finally:
         sparse_local.ENABLED = previous
     if local_cnn == "sparse" and sparse_local.computed == calls:
@@ -190,7 +209,8 @@ def bench_learner(cfg: Config, seconds: float = 3.0, local_cnn: str = "sparse") 
     return out
 
 
-def _time_precisions(cfg: Config, precisions: list[str], seconds: float, out: dict[str, Any]) -> None:
+def _time_precisions(cfg: Config, precisions: list[str], seconds: float, out: dict[str, Any],
+                     policy: tuple[dict[str, Any], float] | None = None) -> None:
     """bench_learner's timed updates, one learner per precision, into ``out``."""
     import torch
     from torch.utils.flop_counter import FlopCounterMode
@@ -200,7 +220,8 @@ def _time_precisions(cfg: Config, precisions: list[str], seconds: float, out: di
     for name in precisions:
         run_cfg = replace(cfg, learning=replace(cfg.learning, precision=name))
         learner = make_learner(run_cfg)
-        replay = _sample_batch_source(run_cfg, getattr(learner.model, "hidden_size", 0))
+        replay = _sample_batch_source(run_cfg, getattr(learner.model, "hidden_size", 0),
+                                      policy=policy)
         rng = np.random.default_rng(0)
         # a new batch for every update, as in training (the allocator's behaviour differs from
         # one reused batch's: docs/benchmarks.md)

@@ -59,13 +59,16 @@ def cmd_bench_learner(args) -> int:
         args.set = (args.set or []) + [f"learning.device={args.device}"]
     cfg = config_from_args(args)
     if args.learners:
+        if args.batches_from is not None:
+            raise UsageError("--batches-from: times one learner; drop --learners")
         if args.local_cnn != "sparse":
             raise UsageError("--local-cnn: the dense comparison times one learner; drop --learners")
         return _bench_learner_group(cfg, args)
     if args.rounds != 1:
         raise UsageError("--rounds: takes turns between learner group sizes; give --learners too")
     report = {"preset": cfg.preset, "model": cfg.model.kind, **machine_info(),
-              **bench_learner(cfg, seconds=args.seconds, local_cnn=args.local_cnn)}
+              **bench_learner(cfg, seconds=args.seconds, local_cnn=args.local_cnn,
+                             policy_from=args.batches_from)}
     _print_report(f"learner benchmark, preset {cfg.preset}", report, args.json)
     return 0
 
@@ -168,6 +171,10 @@ def add_parsers(bench) -> None:
             p.add_argument("--local-cnn", choices=["sparse", "dense"], default="sparse",
                            help="the local CNN on its active positions only (the model's own "
                                 "path, default) or as dense layers, to compare")
+            p.add_argument("--batches-from", metavar="CHECKPOINT",
+                           help="time batches of episodes flown by this checkpoint's policy "
+                                "(checkpoint, run directory or policy .pt file made for the same "
+                                "shapes; default: a random policy's episodes)")
             p.add_argument("--learners", type=int_list, metavar="N,N,…",
                            help="time a learner group of each size instead (one thread each, "
                                 "the same global batch split over them), e.g. 1,2")

@@ -115,3 +115,22 @@ def test_learner_benchmark_says_when_the_sparse_path_does_not_apply():
     cfg = load_config("tiny", ["learning.batch_size=32", "model.local_first_stride=2"])
     report = bench_learner(cfg, seconds=0.05)
     assert report["local_cnn"].startswith("dense (the sparse path does not apply")
+
+
+def test_learner_benchmark_times_batches_a_trained_policy_flew():
+    """--batches-from: the episodes come from the shipped small policy, whose windows hold
+    another share of active positions than a random policy's."""
+    cfg = load_config("small", ["learning.batch_size=16", "learning.precision=fp32"])
+    random_report = bench_learner(cfg, seconds=0.05)
+    trained = bench_learner(cfg, seconds=0.05, policy_from="pretrained/small-ms-sdrgn.pt")
+    assert random_report["batches_from"] == "random policy"
+    assert trained["batches_from"] == "pretrained/small-ms-sdrgn.pt"
+    assert trained["fp32_updates_per_s"] > 0
+    assert trained["local_active_share"] != random_report["local_active_share"]
+
+
+def test_learner_benchmark_refuses_a_checkpoint_for_other_shapes():
+    from sagmcs.files import CheckpointError
+    with pytest.raises(CheckpointError, match="checkpoint"):
+        bench_learner(load_config("tiny", ["learning.batch_size=32"]), seconds=0.05,
+                      policy_from="pretrained/small-ms-sdrgn.pt")
