@@ -352,6 +352,11 @@ class EvalConfig:
     """Evaluate every this many learner updates."""
     seed: int = 12345
     """Fixed evaluation seed."""
+    keep_policies: bool = False
+    """Keep the policy of every evaluation as ``checkpoints/evaluated/u<updates>.pt`` (a
+    weights-only file like best.pt: 5.5 MB for ``paper-cpu``), so that a run's curve can be
+    evaluated held out afterwards point by point, or its checkpoints compared or averaged;
+    false: only best.pt and latest.pt."""
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ driver drives the same object from the results its actors send back. The canonic
         ...updates at the replay ratio...                             # 3. learning
         loop.learned(updates, weights_version, stats, alpha)
         if loop.take_evaluation():                                    # 4. evaluation
-            loop.record_evaluation(summary, weights_version, save_best)
+            loop.record_evaluation(summary, weights_version, save_policy)
         if loop.checkpoint_due():                                     # 5. checkpoint
             save(); loop.checkpointed()
         loop.record_training()                                        # 6. records
@@ -37,6 +37,11 @@ from sagmcs.train.rundir import RunDir
 
 #: The signals a training command stops on (Ctrl-C, Kubernetes, systemd, a closed terminal).
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+def evaluated_policy_name(updates: int) -> str:
+    """Where ``eval.keep_policies`` keeps the policy evaluated at ``updates``, under checkpoints/."""
+    return f"evaluated/u{int(updates):07d}.pt"
 
 
 @contextlib.contextmanager
@@ -166,12 +171,15 @@ class TrainingLoop:
         return True
 
     def record_evaluation(self, summary: dict[str, Any], weights_version: int,
-                          save_best: Callable[[dict[str, Any]], bool | None]) -> dict[str, Any]:
+                          save_policy: Callable[[dict[str, Any], str], bool | None]) -> dict[str, Any]:
         """Appends the evaluation of the weights of ``weights_version`` (``summary`` as
-        :func:`sagmcs.env.metrics.summarize` gives it) and calls ``save_best(record)`` when its
-        CFE is at least that of the weights best.pt holds. ``save_best`` returns False when it
-        could not write (a distributed run's evaluator died meanwhile): the next evaluation then
-        tries again, so a run never stays without best.pt because one save failed."""
+        :func:`sagmcs.env.metrics.summarize` gives it) and calls ``save_policy(record,
+        "best.pt")`` when its CFE is at least that of the weights best.pt holds (and
+        ``save_policy(record, "evaluated/u<updates>.pt")`` for every evaluation where
+        ``eval.keep_policies``). ``save_policy`` writes those weights under ``checkpoints/`` and
+        returns False when it could not (a distributed run's evaluator died meanwhile): the next
+        evaluation then tries best.pt again, so a run never stays without best.pt because one
+        save failed."""
         version = int(weights_version)
         c = self.counters
         record = {"step": c.env_steps, "episode": c.episodes, "updates": version,
@@ -182,7 +190,10 @@ class TrainingLoop:
         if self.tensorboard is not None:
             self.tensorboard.evaluation(record)
         cfe = record["cfe"]["mean"]
-        if (self.best_saved is None or cfe >= self.best_saved) and save_best(record) is not False:
+        if self.cfg.eval.keep_policies:
+            save_policy(record, evaluated_policy_name(version))
+        better = self.best_saved is None or cfe >= self.best_saved
+        if better and save_policy(record, "best.pt") is not False:
             self.best_saved = cfe
         if self.on_progress is not None:
             self.on_progress({"episode": c.episodes, "env_steps": c.env_steps,

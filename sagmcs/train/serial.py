@@ -64,7 +64,7 @@ def train_serial(cfg: Config, run_dir: str | Path, resume: bool = False,
                     parts.publish()
                 # ------------------------------------------------------ 5. evaluation, checkpoint
                 if loop.take_evaluation():
-                    loop.record_evaluation(parts.evaluate(), counters.weights_version, parts.save_best)
+                    loop.record_evaluation(parts.evaluate(), counters.weights_version, parts.save_policy)
                 if loop.checkpoint_due():
                     parts.save()
                     loop.checkpointed()
@@ -76,7 +76,7 @@ def train_serial(cfg: Config, run_dir: str | Path, resume: bool = False,
     # ---------------------------------------------------------- 6. final checkpoint and table
     parts.save()
     if not interrupted and loop.needs_final_evaluation():
-        loop.record_evaluation(parts.evaluate(), counters.weights_version, parts.save_best)
+        loop.record_evaluation(parts.evaluate(), counters.weights_version, parts.save_policy)
         parts.save()               # with the final evaluation counted
     return loop.result(interrupted)
 
@@ -157,11 +157,12 @@ class SerialParts:
                                  {"actor": self.actor.rng.bit_generator.state},
                                  replay_ratio=self.ratio.state_dict(), replay=replay)
 
-    def save_best(self, record: dict[str, Any]) -> None:
-        """best.pt: a weights-only policy of the evaluated weights, as a distributed run's."""
+    def save_policy(self, record: dict[str, Any], name: str) -> None:
+        """checkpoints/``name`` (best.pt …): a weights-only policy of the evaluated weights, as a
+        distributed run's."""
         card = {"counters": dict(vars(self.counters)), "evaluation": record,
                 "weights_version": self.counters.weights_version}
-        ckpt.save_policy(self.run.checkpoints / "best.pt", self.cfg,
+        ckpt.save_policy(self.run.checkpoints / name, self.cfg,
                          self.learner.evaluation_weights(), self.learner.temperature, card)
 
 

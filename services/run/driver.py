@@ -197,7 +197,7 @@ class Driver:
     def on_eval(self, evaluator: Component, out: dict[str, Any] | None) -> None:
         if out is None:
             return
-        record = self.loop.record_evaluation(out["summary"], out["weights_version"], self.save_best)
+        record = self.loop.record_evaluation(out["summary"], out["weights_version"], self.save_policy)
         if self.exporter is not None:
             self.exporter.update_from_evaluation(record)
 
@@ -245,13 +245,14 @@ class Driver:
         self.counters.weights_version = max(self.counters.weights_version,
                                             written["weights_version"])
 
-    def save_best(self, record: dict[str, Any]) -> bool:
-        """best.pt: exactly the weights this evaluation saw, as a weights-only policy; False
-        when the evaluator died or was re-created meanwhile (the next evaluation tries again)."""
+    def save_policy(self, record: dict[str, Any], name: str) -> bool:
+        """checkpoints/``name`` (best.pt …): exactly the weights this evaluation saw, as a
+        weights-only policy; False when the evaluator died or was re-created meanwhile (the
+        next evaluation tries best.pt again)."""
         card = {"counters": dict(vars(self.counters)), "evaluation": record}
         try:
             ray.get(self.service.evaluator.handle.save_policy.remote(
-                str(self.rundir.checkpoints / "best.pt"), card), timeout=CALL_TIMEOUT_S)
+                str(self.rundir.checkpoints / name), card), timeout=CALL_TIMEOUT_S)
         except (*ACTOR_ERRORS, ray.exceptions.RayTaskError, ray.exceptions.GetTimeoutError):
             return False
         return True

@@ -130,7 +130,8 @@ def first_run(cluster, tmp_path_factory):
                 else:
                     refusals.append(None)
 
-    result = train_distributed(quick_cfg(episodes=24), path, on_progress=on_progress,
+    result = train_distributed(quick_cfg("eval.keep_policies=true", episodes=24), path,
+                               on_progress=on_progress,
                                endpoints=Endpoints(metrics_port=0, grpc_port=0, token=TOKEN))
     CORES[path] = cores
     return path, result, rows, scraped, statuses, refusals
@@ -513,13 +514,21 @@ def test_the_learner_trains_on_while_the_store_takes_its_weights(cluster, tmp_pa
 
 def test_serial_and_distributed_runs_write_the_same_files(first_run, tmp_path):
     """The same config trained serially and on Ray: the same run-directory layout, the same kinds
-    of records, checkpoints and best.pt, and the same replay ratio (samples per inserted step)."""
+    of records, checkpoints and best.pt, the policy of every evaluation kept
+    (``eval.keep_policies``), and the same replay ratio (samples per inserted step)."""
     path, result, *_ = first_run
-    serial = train_serial(with_episodes(quick_cfg(), 24), tmp_path / "serial")
+    serial = train_serial(with_episodes(quick_cfg("eval.keep_policies=true"), 24), tmp_path / "serial")
 
     def files(run):
-        return sorted(str(p.relative_to(run)) for p in run.rglob("*") if p.is_file())
+        return sorted(str(p.relative_to(run)) for p in run.rglob("*")
+                      if p.is_file() and p.parent.name != "evaluated")
 
+    for run in (path, tmp_path / "serial"):
+        evals = [json.loads(x) for x in (run / "evaluations.jsonl").read_text().splitlines()]
+        kept = sorted(p.name for p in (run / "checkpoints" / "evaluated").iterdir())
+        assert kept == sorted({f"u{e['updates']:07d}.pt" for e in evals}) and kept
+        _, last = ckpt.load_checkpoint(run / "checkpoints" / "evaluated" / kept[-1])
+        assert last["card"]["evaluation"]["updates"] == max(e["updates"] for e in evals)
     assert files(path) == files(tmp_path / "serial") == [
         "checkpoints/best.pt", "checkpoints/latest.pt", "config.json", "evaluations.jsonl",
         "training.jsonl"]

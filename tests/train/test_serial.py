@@ -49,6 +49,20 @@ def assert_same_state(a, b, where="state"):
         assert a == b, (where, a, b)
 
 
+def test_keep_policies_keeps_each_evaluated_policy_and_it_scores_as_recorded(tmp_path):
+    run = tmp_path / "run"
+    cfg = quick_cfg("eval.keep_policies=true", "eval.interval_updates=4", episodes=12)
+    train_serial(cfg, run)
+    evals = [json.loads(x) for x in (run / "evaluations.jsonl").read_text().splitlines()]
+    kept = sorted((run / "checkpoints" / "evaluated").iterdir())
+    assert [p.name for p in kept] == [f"u{e['updates']:07d}.pt" for e in evals] and len(kept) >= 2
+    first_cfg, payload = ckpt.load_checkpoint(kept[0])
+    assert payload["card"]["evaluation"]["updates"] == evals[0]["updates"]
+    again = evaluate_network(first_cfg, ckpt.policy_state(payload), float(payload["alpha"]),
+                             cfg.eval.episodes, cfg.eval.seed)
+    assert float(np.mean(again["cfe"])) == pytest.approx(evals[0]["cfe"]["mean"])
+
+
 def test_run_directory_contents(tmp_path):
     result = train_serial(quick_cfg(), tmp_path / "run")
     run = tmp_path / "run"
