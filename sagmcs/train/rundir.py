@@ -14,8 +14,10 @@ from typing import Any
 from sagmcs.config import Config, ConfigError, config_from_dict, config_hash
 from sagmcs.files import atomic_write
 
-#: Fields a resumed run may change: how long to train.
-RESUMABLE_CHANGES = ("learning.episodes", "learning.device", "learning.checkpoint_interval_s")
+#: Fields a resumed run may change: how long to train, on which device, how often to
+#: checkpoint and whether to keep every evaluated policy (none of them changes what is learned).
+RESUMABLE_CHANGES = ("learning.episodes", "learning.device", "learning.checkpoint_interval_s",
+                     "eval.keep_policies")
 #: Suffix of the file that keeps the torn last lines of a JSON-lines file.
 TORN_SUFFIX = ".torn"
 

@@ -63,6 +63,18 @@ def test_keep_policies_keeps_each_evaluated_policy_and_it_scores_as_recorded(tmp
     assert float(np.mean(again["cfe"])) == pytest.approx(evals[0]["cfe"]["mean"])
 
 
+def test_a_resumed_run_may_start_keeping_its_evaluated_policies(tmp_path):
+    run = tmp_path / "run"
+    train_serial(quick_cfg("eval.interval_updates=4", episodes=8), run)
+    before = len((run / "evaluations.jsonl").read_text().splitlines())
+    assert not (run / "checkpoints" / "evaluated").exists()
+    train_serial(quick_cfg("eval.interval_updates=4", "eval.keep_policies=true", episodes=16), run,
+                 resume=True)
+    evals = [json.loads(x) for x in (run / "evaluations.jsonl").read_text().splitlines()]
+    kept = sorted(p.name for p in (run / "checkpoints" / "evaluated").iterdir())
+    assert kept and kept == [f"u{e['updates']:07d}.pt" for e in evals[before:]]
+
+
 def test_run_directory_contents(tmp_path):
     result = train_serial(quick_cfg(), tmp_path / "run")
     run = tmp_path / "run"
