@@ -81,6 +81,8 @@ class Learner(abc.ABC):
         """The share of training done, 0..1 (the learning-rate schedule follows it)."""
         ln = self.cfg.learning
         scale = 1.0 - (1.0 - ln.lr_final_fraction) * min(max(progress, 0.0), 1.0)
+        if ln.lr_drop_at < 1.0 and progress >= ln.lr_drop_at:
+            scale *= ln.lr_drop_factor
         for optimizer, lr in self.scheduled_optimizers():
             for group in optimizer.param_groups:
                 group["lr"] = lr * scale

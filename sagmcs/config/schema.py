@@ -220,6 +220,12 @@ class LearningConfig:
     """The learning rates (networks and temperature) fall linearly with the share of training
     done, from ``lr`` to ``lr_final_fraction``·``lr`` at the end (CleanRL's ``anneal_lr``; 1 =
     constant, as the paper). Read from the episode counters, so a resumed run continues it."""
+    lr_drop_at: float = 1.0
+    """From this share of training done on, the learning rates (networks and temperature) are
+    also multiplied by ``lr_drop_factor``: a step decay that all but stops learning for the last
+    part of the run, after the anneal above (1 = no drop)."""
+    lr_drop_factor: float = 0.1
+    """The step decay's factor (used only when ``lr_drop_at`` < 1)."""
     batch_size: int = 256
     """Joint transitions (one env step, all agents) per update."""
     target_update_interval: int = 20

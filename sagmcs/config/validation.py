@@ -110,8 +110,10 @@ def validate(cfg: Config) -> None:
            f"must be auto, cpu or cuda, got {ln.device!r}")
     for name in ("target_entropy_fraction", "epsilon_start", "epsilon_end", "epsilon_soft_floor",
                  "epsilon_decay_fraction", "explore_to_station_below", "demo_margin_below",
-                 "lr_final_fraction"):
+                 "lr_final_fraction", "lr_drop_at"):
         _fraction(ln, "learning", name)
+    _check(0.0 < ln.lr_drop_factor <= 1.0, "learning.lr_drop_factor",
+           f"must be in (0, 1], got {ln.lr_drop_factor}")
     _check(0.0 <= ln.policy_average < 1.0, "learning.policy_average",
            f"must be in [0, 1) (0 = no average), got {ln.policy_average}")
     _check(0.0 <= ln.demo_fraction < 1.0, "learning.demo_fraction",

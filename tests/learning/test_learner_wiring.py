@@ -242,3 +242,15 @@ def test_learning_rates_fall_linearly_with_progress_to_the_final_fraction(kind):
     constant = make_learner(load_config("tiny", [f"model.kind={kind}", "learning.lr=2e-4"]))
     constant.set_progress(0.9)
     assert [g["lr"] for g in constant.optimizer.param_groups] == [pytest.approx(2e-4)]
+
+
+def test_the_learning_rate_drop_multiplies_the_anneal_from_its_share_of_training_on():
+    learner = make_learner(load_config("tiny", ["learning.lr=2e-4", "learning.alpha_lr=5e-4",
+                                                "learning.lr_final_fraction=0.1",
+                                                "learning.lr_drop_at=0.8",
+                                                "learning.lr_drop_factor=0.05"]))
+    for progress, scale in ((0.0, 1.0), (0.5, 0.55), (0.79, 1 - 0.9 * 0.79), (0.8, 0.28 * 0.05),
+                            (1.0, 0.1 * 0.05)):
+        learner.set_progress(progress)
+        for optimizer, lr in ((learner.optimizer, 2e-4), (learner.alpha_optimizer, 5e-4)):
+            assert [g["lr"] for g in optimizer.param_groups] == [pytest.approx(lr * scale)]
