@@ -112,6 +112,9 @@ def scrape(port, name):
     return float(m.group(1)) if m else None
 
 
+# Two dozen phases, each bounded by BOUND_S: the suite's 300 s a test cut it off on a slow VM
+# (2026-12-25, where it had taken 260 s before), so it has a bound of its own.
+@pytest.mark.timeout(900)
 def test_chaos_kills_then_sigterm_then_resume(tmp_path):
     run = tmp_path / "run"
     training, evaluations = run / "training.jsonl", run / "evaluations.jsonl"
